@@ -1,0 +1,72 @@
+"""The ``sigmaslam`` command: a click group whose subcommands are loaded lazily.
+
+Each subcommand lives in a module of its own under :mod:`sigmaslam.cli`; :data:`COMMANDS` maps the
+command name to ``module:attribute``. Importing a subcommand only when it runs keeps ``--help`` and
+``--version`` fast. Every :class:`~sigmaslam.errors.SigmaslamError` becomes a one-line message and
+exit status 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import click
+
+from .. import __version__
+from ..errors import SigmaslamError
+
+#: subcommand name -> (module, attribute, one-line help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
+}
+
+
+class LazyGroup(click.Group):
+    """A click group that imports a subcommand's module only when the subcommand is used."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS:
+            return None
+        module, attr, _ = COMMANDS[cmd_name]
+        return getattr(importlib.import_module(module), attr)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, COMMANDS[name][2]) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="sigmaslam")
+def cli() -> None:
+    """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the CLI, turning user errors into one line on stderr and exit status 2."""
+    try:
+        cli.main(args=argv, prog_name="sigmaslam", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        return 130
+    except click.ClickException as exc:
+        exc.show()
+        return 2
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except SigmaslamError as exc:
+        click.echo(f"error: {exc}", err=True)
+        return 2
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""Result folders that are never left half-written.
+
+:func:`atomic_output_dir` yields a temporary sibling folder; only when the block finishes without an
+exception is it renamed to the requested name (an existing folder of that name is replaced then,
+not before). An interrupted or failed run therefore leaves any earlier results untouched.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from .errors import SigmaslamError
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success."""
+    out = Path(out).absolute()
+    parent = out.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SigmaslamError(f"{parent}: cannot create output folder ({exc.strerror})") from exc
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+        os.replace(out, old / "previous")
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def safe_child(root: str | os.PathLike[str], name: str) -> Path:
+    """Return ``root/name``, refusing names that would escape ``root`` (``..``, absolute paths)."""
+    root_p = Path(root).resolve()
+    child = (root_p / name).resolve()
+    if root_p != child and root_p not in child.parents:
+        raise SigmaslamError(f"refusing to write outside the output folder: {name!r}")
+    return child
