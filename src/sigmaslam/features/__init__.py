@@ -1,0 +1,1 @@
+"""Feature extraction from scans: planar segments with their fit covariance and extents."""
