@@ -1,0 +1,1 @@
+"""Evaluation: error metrics and consistency tests (:mod:`.metrics`) and shared figures (:mod:`.plots`)."""
