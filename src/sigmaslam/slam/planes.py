@@ -1,0 +1,337 @@
+"""The planar SLAM models of paper §4.2: 6-DoF vehicle, infinite-plane landmarks (eqs 20, 30-33).
+
+State layout (eq 20): ``x = [x_v, m_1, …, m_N] ∈ R^{6+4N}`` with the vehicle
+``x_v = [x, y, z, α, β, γ]`` (position p and roll, pitch, yaw; ``R = Rot(x_vo) = Rz(γ) Ry(β) Rx(α)``)
+and each landmark ``m = [n_W, d_W]``: the infinite plane ``n_Wᵀ x + d_W = 0`` in the world frame, with
+``‖n_W‖ = 1``.
+
+Odometry ``u = [δx, δy, δz, δα, δβ, δγ]`` is the relative motion from the previous pose, expressed
+in the previous vehicle frame: ``ΔT = T_{k-1}⁻¹ T_k``, translation ``δp`` and the roll/pitch/yaw of
+``ΔR`` (:func:`odometry_increment`).
+
+Two motion models share that control:
+
+* :class:`SE3Motion` (default): exact rigid composition ``T_k = T_{k-1} · ΔT(u)``.
+* :class:`AdditiveEulerMotion`: the paper's eq 30, ``p_k = p_{k-1} + Rot(x_vo,k-1) δp`` and
+  ``[α β γ]_k = [α β γ]_{k-1} + [δα δβ δγ]``. Adding Euler angles composes rotations exactly only
+  for a pure yaw change at zero roll and pitch; it is kept to compare with the paper.
+
+:class:`PlaneObservation` is eq 31, :class:`PlaneAugmentation` eq 32, and :func:`transfer_extent`
+eq 33. Every model is vectorized over leading axes (stacked sigma points).
+
+Unit-norm constraint. A landmark's normal is renormalized after every update by
+:func:`normalize_landmark_block`: ``(n, d) ← (n, d)/‖n‖`` with the covariance projected by the
+Jacobian of that map, ``P ← J P Jᵀ``. The projection removes the radial variance of ``n``, which
+would leave ``P`` singular (the 4×4 plane covariance has rank 3); a tiny radial floor
+``σ_r² n nᵀ`` (``σ_r = 1e-6``) is put back so Cholesky factorizations never fail. The measured
+plane's 4×4 covariance is rank 3 as well; :func:`plane_measurement_noise` adds a small documented
+isotropic floor on the normal and on the distance, which keeps the 4-D measurement of eq 31
+literal (all four rules then run the paper's model) with a positive definite innovation covariance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..geometry import matrix_to_rpy, relative_pose, rpy_to_matrix, wrap_angle
+
+Array = NDArray[np.float64]
+
+#: vehicle state size (position + roll, pitch, yaw) and plane landmark size ([n, d])
+VEHICLE_SIZE = 6
+PLANE_SIZE = 4
+#: standard deviation kept on a landmark normal's radial (norm) direction after projection
+RADIAL_FLOOR = 1e-6
+
+_EX = np.array([1.0, 0.0, 0.0])
+_EY = np.array([0.0, 1.0, 0.0])
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+def skew(v: ArrayLike) -> Array:
+    """Cross-product matrices ``[v]×`` of vectors ``v`` (``(..., 3)`` → ``(..., 3, 3)``)."""
+    v = np.asarray(v, dtype=float)
+    K = np.zeros((*v.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
+def rpy_derivatives(rpy: ArrayLike) -> tuple[Array, Array, Array, Array]:
+    """``R = Rz(γ)Ry(β)Rx(α)`` and its partial derivatives ``∂R/∂α, ∂R/∂β, ∂R/∂γ``.
+
+    ``∂R/∂α = R [e_x]×``, ``∂R/∂β = R [Rx(α)ᵀ e_y]×``, ``∂R/∂γ = [e_z]× R``.
+    """
+    rpy = np.asarray(rpy, dtype=float)
+    R = rpy_to_matrix(rpy)
+    a = rpy[..., 0]
+    axis_b = np.stack([np.zeros_like(a), np.cos(a), -np.sin(a)], axis=-1)  # Rx(α)ᵀ e_y
+    dRa = R @ skew(_EX)
+    dRb = R @ skew(axis_b)
+    dRg = skew(_EZ) @ R
+    return R, dRa, dRb, dRg
+
+
+def tangent_basis(n: ArrayLike) -> Array:
+    """Orthonormal bases ``[t1 t2]`` of the planes orthogonal to unit normals ``n`` (``(..., 3, 2)``).
+
+    ``t1`` is built from the coordinate axis least aligned with ``n``; for a vertical wall this is
+    the horizontal direction along the wall, for a floor the world x axis.
+    """
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    helper = np.where(np.abs(n[..., 2:3]) < 0.9, _EZ, _EX)
+    t1 = np.cross(helper, n)
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return np.stack([t1, t2], axis=-1)
+
+
+def odometry_increment(T_prev: ArrayLike, T_curr: ArrayLike) -> Array:
+    """Odometry ``u = [δx δy δz δα δβ δγ]`` between two poses (``(..., 4, 4)`` each).
+
+    ``ΔT = T_{k-1}⁻¹ T_k``; ``δp`` is its translation (the motion in the previous vehicle frame),
+    ``[δα δβ δγ]`` the roll/pitch/yaw of its rotation ``ΔR = Rz(δγ)Ry(δβ)Rx(δα)``.
+    """
+    dT = relative_pose(T_prev, T_curr)
+    return np.concatenate([dT[..., :3, 3], matrix_to_rpy(dT[..., :3, :3])], axis=-1)
+
+
+class _VehicleMotion:
+    """Shared attributes of the 6-DoF motion models (eq 19 with u of eq 30)."""
+
+    state_size = VEHICLE_SIZE
+    control_size = 6
+    angle_indices = (3, 4, 5)
+
+    def normalize(self, xv: Array) -> Array:
+        """Wrap the Euler angles of vehicle states ``(..., 6)`` to [-π, π)."""
+        out = np.array(xv, dtype=float, copy=True)
+        out[..., 3:6] = wrap_angle(out[..., 3:6])
+        return out
+
+
+class SE3Motion(_VehicleMotion):
+    """Exact rigid-motion composition ``T_k = T_{k-1} · ΔT(u)``.
+
+    ``p_k = p_{k-1} + R_{k-1} δp``, ``R_k = R_{k-1} · Rz(δγ)Ry(δβ)Rx(δα)``, and the new angles are
+    the roll/pitch/yaw of ``R_k``. With noise-free odometry from :func:`odometry_increment` it
+    reproduces the poses exactly.
+    """
+
+    name = "se3"
+
+    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        u = np.asarray(u, dtype=float)
+        R = rpy_to_matrix(xv[..., 3:6])
+        p = xv[..., :3] + np.einsum("...ij,...j->...i", R, u[..., :3])
+        Rk = R @ rpy_to_matrix(u[..., 3:6])
+        return np.concatenate([p, matrix_to_rpy(Rk)], axis=-1)
+
+
+class AdditiveEulerMotion(_VehicleMotion):
+    """The paper's eq 30: ``p_k = p_{k-1} + Rot(x_vo,k-1) δp``, ``o_k = o_{k-1} + δo`` (wrapped).
+
+    The paper writes ``Rot(x_vo,k)``; the increment ``δp`` is expressed in the previous frame, so
+    the rotation of step ``k-1`` is used (the one known when the motion starts).
+    """
+
+    name = "euler"
+
+    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        u = np.asarray(u, dtype=float)
+        R = rpy_to_matrix(xv[..., 3:6])
+        p = xv[..., :3] + np.einsum("...ij,...j->...i", R, u[..., :3])
+        o = wrap_angle(xv[..., 3:6] + u[..., 3:6])
+        return np.concatenate([p, o], axis=-1)
+
+    def jacobian(self, xv: ArrayLike, u: ArrayLike) -> tuple[Array, Array]:
+        """``(∂f/∂x_v, ∂f/∂u)`` of eq 30, shapes ``(..., 6, 6)`` each."""
+        xv = np.asarray(xv, dtype=float)
+        u = np.asarray(u, dtype=float)
+        R, dRa, dRb, dRg = rpy_derivatives(xv[..., 3:6])
+        dp = u[..., :3]
+        lead = np.broadcast_shapes(xv.shape[:-1], u.shape[:-1])
+        Jx = np.broadcast_to(np.eye(6), (*lead, 6, 6)).copy()
+        for k, dR in enumerate((dRa, dRb, dRg)):
+            Jx[..., :3, 3 + k] = np.einsum("...ij,...j->...i", dR, dp)
+        Ju = np.zeros((*lead, 6, 6))
+        Ju[..., :3, :3] = R
+        Ju[..., 3:, 3:] = np.eye(3)
+        return Jx, Ju
+
+
+def make_motion(name: str) -> _VehicleMotion:
+    """The motion model called ``name``: ``"se3"`` (default) or ``"euler"`` (the paper's eq 30)."""
+    models = {"se3": SE3Motion, "euler": AdditiveEulerMotion}
+    if name not in models:
+        from ..errors import ParameterError
+
+        raise ParameterError(f"unknown motion model {name!r}: choose one of {sorted(models)}")
+    return models[name]()
+
+
+class PlaneObservation:
+    """Eq 31: a world plane ``m = [n_W, d_W]`` seen from vehicle ``x_v``.
+
+    ``n_L = Rᵀ n_W`` and ``d_L = d_W + n_Wᵀ p`` with ``R = Rot(x_vo)``, ``p = x_vp``: the plane
+    ``n_Lᵀ x_L + d_L = 0`` in the sensor frame, where ``x_W = R x_L + p``.
+    """
+
+    landmark_size = PLANE_SIZE
+    measurement_size = PLANE_SIZE
+
+    def __call__(self, xv: ArrayLike, xm: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        xm = np.asarray(xm, dtype=float)
+        R = rpy_to_matrix(xv[..., 3:6])
+        n_w = xm[..., :3]
+        n_l = np.einsum("...ji,...j->...i", R, n_w)
+        d_l = xm[..., 3] + np.einsum("...i,...i->...", n_w, xv[..., :3])
+        return np.concatenate([n_l, d_l[..., None]], axis=-1)
+
+    def residual(self, a: ArrayLike, b: ArrayLike) -> Array:
+        """Innovation ``a − b`` (no angles in a plane measurement)."""
+        return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+
+    def jacobian(self, xv: ArrayLike, xm: ArrayLike) -> tuple[Array, Array]:
+        """``(∂h/∂x_v, ∂h/∂m)`` of eq 31, shapes ``(..., 4, 6)`` and ``(..., 4, 4)``."""
+        xv = np.asarray(xv, dtype=float)
+        xm = np.asarray(xm, dtype=float)
+        R, dRa, dRb, dRg = rpy_derivatives(xv[..., 3:6])
+        n_w = xm[..., :3]
+        lead = np.broadcast_shapes(xv.shape[:-1], xm.shape[:-1])
+        Hv = np.zeros((*lead, 4, 6))
+        for k, dR in enumerate((dRa, dRb, dRg)):
+            Hv[..., :3, 3 + k] = np.einsum("...ji,...j->...i", dR, n_w)
+        Hv[..., 3, :3] = n_w
+        Hm = np.zeros((*lead, 4, 4))
+        Hm[..., :3, :3] = np.swapaxes(R, -1, -2)
+        Hm[..., 3, :3] = xv[..., :3]
+        Hm[..., 3, 3] = 1.0
+        return Hv, Hm
+
+
+class PlaneAugmentation:
+    """Eq 32: a measured plane ``z = [n_L, d_L]`` put in the world frame from vehicle ``x_v``.
+
+    ``n_W = R n_L``, ``d_W = d_L − n_Wᵀ p``; the exact inverse of :class:`PlaneObservation`. The
+    output is renormalized to ``‖n_W‖ = 1`` by :meth:`normalize`.
+    """
+
+    landmark_size = PLANE_SIZE
+    measurement_size = PLANE_SIZE
+
+    def __call__(self, xv: ArrayLike, z: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        z = np.asarray(z, dtype=float)
+        R = rpy_to_matrix(xv[..., 3:6])
+        n_w = np.einsum("...ij,...j->...i", R, z[..., :3])
+        d_w = z[..., 3] - np.einsum("...i,...i->...", n_w, xv[..., :3])
+        return np.concatenate([n_w, d_w[..., None]], axis=-1)
+
+    def normalize(self, xm: ArrayLike) -> Array:
+        """``(n, d) / ‖n‖``: the same plane with a unit normal."""
+        return normalize_plane(xm)
+
+    def jacobian(self, xv: ArrayLike, z: ArrayLike) -> tuple[Array, Array]:
+        """``(∂g/∂x_v, ∂g/∂z)`` of eq 32, shapes ``(..., 4, 6)`` and ``(..., 4, 4)``."""
+        xv = np.asarray(xv, dtype=float)
+        z = np.asarray(z, dtype=float)
+        R, dRa, dRb, dRg = rpy_derivatives(xv[..., 3:6])
+        p = xv[..., :3]
+        n_w = np.einsum("...ij,...j->...i", R, z[..., :3])
+        lead = np.broadcast_shapes(xv.shape[:-1], z.shape[:-1])
+        Gv = np.zeros((*lead, 4, 6))
+        for k, dR in enumerate((dRa, dRb, dRg)):
+            dn = np.einsum("...ij,...j->...i", dR, z[..., :3])
+            Gv[..., :3, 3 + k] = dn
+            Gv[..., 3, 3 + k] = -np.einsum("...i,...i->...", dn, p)
+        Gv[..., 3, :3] = -n_w
+        Gz = np.zeros((*lead, 4, 4))
+        Gz[..., :3, :3] = R
+        Gz[..., 3, :3] = -np.einsum("...i,...ij->...j", p, R)
+        Gz[..., 3, 3] = 1.0
+        return Gv, Gz
+
+
+def normalize_plane(xm: ArrayLike) -> Array:
+    """``[n, d] / ‖n‖`` for planes ``(..., 4)`` (the same plane, unit normal)."""
+    xm = np.asarray(xm, dtype=float)
+    return xm / np.linalg.norm(xm[..., :3], axis=-1, keepdims=True)
+
+
+def normalization_jacobian(xm: ArrayLike) -> Array:
+    """Jacobian ``J = ∂([n, d]/‖n‖)/∂[n, d]`` (``(..., 4, 4)``).
+
+    With ``s = ‖n‖`` and ``n̂ = n/s``: ``∂n̂/∂n = (I − n̂n̂ᵀ)/s``, ``∂(d/s)/∂n = −(d/s²) n̂ᵀ``,
+    ``∂(d/s)/∂d = 1/s``.
+    """
+    xm = np.asarray(xm, dtype=float)
+    n = xm[..., :3]
+    s = np.linalg.norm(n, axis=-1)
+    nh = n / s[..., None]
+    J = np.zeros((*xm.shape[:-1], 4, 4))
+    J[..., :3, :3] = (np.eye(3) - nh[..., :, None] * nh[..., None, :]) / s[..., None, None]
+    J[..., 3, :3] = -(xm[..., 3] / s**2)[..., None] * nh
+    J[..., 3, 3] = 1.0 / s
+    return J
+
+
+def normalize_landmark_block(
+    x: Array, P: Array, start: int, radial_floor: float = RADIAL_FLOOR
+) -> tuple[Array, Array]:
+    """Restore ``‖n‖ = 1`` for the landmark at ``x[start:start+4]`` (unbatched state, in place).
+
+    ``x_m ← x_m/‖n‖``; the covariance rows and columns of the block are projected with
+    :func:`normalization_jacobian` (``P ← J P Jᵀ`` on the block, ``P_·m ← P_·m Jᵀ`` across), and
+    ``radial_floor² n̂ n̂ᵀ`` is added to the normal block so ``P`` stays positive definite.
+    """
+    sl = slice(start, start + PLANE_SIZE)
+    J = normalization_jacobian(x[sl])
+    x[sl] = normalize_plane(x[sl])
+    P[sl, :] = J @ P[sl, :]
+    P[:, sl] = P[:, sl] @ J.T
+    nh = x[start : start + 3]
+    P[start : start + 3, start : start + 3] += radial_floor**2 * np.outer(nh, nh)
+    return x, P
+
+
+def plane_measurement_noise(
+    covariance: ArrayLike,
+    inflation: float = 1.0,
+    normal_floor: float = np.deg2rad(0.5),
+    distance_floor: float = 0.02,
+) -> Array:
+    """Measurement noise ``R`` of one plane ``[n_L, d_L]`` for eqs 24-26 (4×4, positive definite).
+
+    ``R = inflation² · Σ_fit + diag(σ_n², σ_n², σ_n², σ_d²)``: the fit covariance (rank 3, from the
+    extractor) scaled by a noise inflation that accounts for model error the least-squares fit
+    does not see (walls that are not perfectly flat, segmentation), plus an isotropic floor
+    ``σ_n`` (radians, on each normal component) and ``σ_d`` (metres).
+    """
+    C = np.asarray(covariance, dtype=float)
+    floor = np.array([normal_floor, normal_floor, normal_floor, distance_floor]) ** 2
+    R = inflation**2 * C + np.diag(floor)
+    return 0.5 * (R + np.swapaxes(R, -1, -2))
+
+
+def transfer_extent(xv: ArrayLike, centroid: ArrayLike, scatter: ArrayLike, hull: ArrayLike) -> tuple[
+    Array, Array, Array
+]:
+    """Eq 33: a segment's extent from the sensor frame to the world frame at vehicle ``x_v``.
+
+    ``G_W = R G_L + p``, ``C_W = R C_L Rᵀ`` and ``Δ_W = R Δ_L + p``. The paper writes
+    ``C_W = Rot · C_L``; a covariance (scatter) matrix transforms as ``R C Rᵀ``, which is used here.
+    """
+    xv = np.asarray(xv, dtype=float)
+    R = rpy_to_matrix(xv[3:6])
+    p = xv[:3]
+    G = R @ np.asarray(centroid, dtype=float) + p
+    C = R @ np.asarray(scatter, dtype=float) @ R.T
+    H = np.asarray(hull, dtype=float).reshape(-1, 3) @ R.T + p
+    return G, 0.5 * (C + C.T), H
