@@ -1,0 +1,201 @@
+"""Plane data association: which measured plane is which landmark, or a new one.
+
+Three tests, in order, for every pair (measured plane i, landmark j):
+
+1. **χ² gate on the innovation.** ``ν = z_i − ẑ_j`` with ``S = C_jj + R_i`` (``C_jj`` the
+   linearized covariance of the predicted observation, eq 31, ``R_i`` the measurement noise). A
+   unit normal has only two degrees of freedom, so ``ν`` and ``S`` are taken in the minimal
+   coordinates ``Bᵢᵀ = blockdiag(Tᵢᵀ, 1)`` (``Tᵢ`` the tangent basis at the measured normal) and
+   ``d² = νᵀ B (Bᵀ S B)⁻¹ Bᵀ ν`` is compared with the χ²(3) quantile.
+2. **Extent test.** The segment's centroid and hull are put in the world frame (eq 33) and then
+   in 2D coordinates of the landmark's current plane. The pair passes when the centroid lies in the
+   landmark's scatter ellipse (semi-axes ``√(3λ)``, the half-length of a uniform segment of
+   variance λ, grown by ``extent_margin``) or the two convex hulls are closer than
+   ``extent_margin``. Two walls on the same infinite plane but far apart fail this test.
+3. **One measurement per landmark per scan**: the Hungarian assignment on the Mahalanobis cost
+   ``d²`` among the pairs that passed both tests. A measurement that passed both tests only for
+   landmarks already taken by a better measurement is another piece of the same plane: its extent
+   is merged, but it does not update the filter twice. Every other measurement is a new landmark.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from .plane_map import PlaneMap, convex_polygon, plane_coordinates, polygon_distance
+from .planes import tangent_basis, transfer_extent
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class AssociationSettings:
+    """Parameters of :func:`associate_planes`.
+
+    Attributes:
+        gate_probability: probability mass inside the χ²(3) innovation gate.
+        extent_margin: metres by which the scatter ellipse is grown and within which two hulls
+            count as touching (covers doorways, occlusion gaps and drift of the extents).
+    """
+
+    gate_probability: float = 0.999
+    extent_margin: float = 1.0
+
+    @property
+    def gate(self) -> float:
+        return float(chi2.ppf(self.gate_probability, 3))
+
+
+@dataclass
+class Decision:
+    """What happened to one measured plane (one line of the association log)."""
+
+    measurement: int
+    kind: str  # "match" | "extent" (merged extent only) | "new"
+    landmark: int | None
+    mahalanobis2: float | None
+    candidates_gated: int
+    candidates_extent: int
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {
+            "measurement": self.measurement,
+            "kind": self.kind,
+            "landmark": self.landmark,
+            "mahalanobis2": None if self.mahalanobis2 is None else round(float(self.mahalanobis2), 4),
+            "candidates_gated": self.candidates_gated,
+            "candidates_extent": self.candidates_extent,
+            "reason": self.reason,
+        }
+
+
+@dataclass
+class Association:
+    """Result: ``matches`` (measurement, landmark) pairs to update with, measurements that only
+    extend a landmark, measurements that become new landmarks, and one decision per measurement."""
+
+    matches: list[tuple[int, int]] = field(default_factory=list)
+    extent_only: list[tuple[int, int]] = field(default_factory=list)
+    new: list[int] = field(default_factory=list)
+    decisions: list[Decision] = field(default_factory=list)
+
+
+def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array) -> Array:
+    """Squared Mahalanobis distances ``d²[i, j]`` of measured planes to predicted ones (3 dof).
+
+    Args:
+        z: ``(M, 4)`` measured planes ``[n_L, d_L]``; noises: ``(M, 4, 4)`` their noise R.
+        zhat: ``(L, 4)`` predicted observations; C: ``(4L, 4L)`` their joint covariance (only the
+            diagonal 4×4 blocks are used).
+    """
+    M, L = len(z), len(zhat)
+    if M == 0 or L == 0:
+        return np.zeros((M, L))
+    blocks = C.reshape(L, 4, L, 4)[np.arange(L), :, np.arange(L), :]  # (L, 4, 4)
+    B = np.zeros((M, 4, 3))
+    B[:, :3, :2] = tangent_basis(z[:, :3])
+    B[:, 3, 2] = 1.0
+    nu = z[:, None, :] - zhat[None, :, :]  # (M, L, 4)
+    S = blocks[None] + noises[:, None]  # (M, L, 4, 4)
+    nu3 = np.einsum("mki,mlk->mli", B, nu)
+    S3 = np.einsum("mki,mlkj,mjh->mlih", B, S, B)
+    sol = np.linalg.solve(S3, nu3[..., None])[..., 0]
+    return np.einsum("mli,mli->ml", nu3, sol)
+
+
+def extent_overlap(
+    plane: Array, landmark_extent, centroid_w: Array, hull_w: Array, margin: float
+) -> tuple[bool, float, float]:
+    """Extent test of a world-frame segment against a landmark, in the landmark plane's coordinates.
+
+    Returns ``(passed, ellipse_value, hull_distance)`` where ``ellipse_value ≤ 1`` means the
+    centroid lies in the grown scatter ellipse and ``hull_distance`` is in metres.
+    """
+    G = plane_coordinates(landmark_extent.centroid, plane)
+    g = plane_coordinates(centroid_w, plane)
+    Bt = tangent_basis(plane[:3])
+    C2 = Bt.T @ landmark_extent.scatter @ Bt
+    lam, E = np.linalg.eigh(0.5 * (C2 + C2.T))
+    semi = np.sqrt(3.0 * np.maximum(lam, 0.0)) + margin
+    ellipse = float(np.sum(((E.T @ (g - G)) / semi) ** 2))
+    if ellipse <= 1.0:
+        return True, ellipse, float("nan")
+    P = convex_polygon(plane_coordinates(landmark_extent.hull, plane))
+    Q = convex_polygon(plane_coordinates(hull_w, plane))
+    dist = polygon_distance(P, Q)
+    return dist <= margin, ellipse, dist
+
+
+def associate_planes(
+    xv: ArrayLike,
+    features: list,
+    z: ArrayLike,
+    noises: ArrayLike,
+    landmark_ids: list[int],
+    landmark_planes: ArrayLike,
+    zhat: ArrayLike,
+    C: ArrayLike,
+    plane_map: PlaneMap,
+    settings: AssociationSettings | None = None,
+) -> Association:
+    """Associate the measured planes of one scan with the landmarks (see the module docstring).
+
+    Args:
+        xv: ``(6,)`` predicted vehicle mean (for eq 33).
+        features: the measured :class:`~sigmaslam.features.plane.PlaneFeature` list (sensor frame).
+        z: ``(M, 4)`` their ``[n_L, d_L]``; noises: ``(M, 4, 4)`` their measurement noise R.
+        landmark_ids: the L candidate landmarks; landmark_planes: ``(L, 4)`` their ``[n_W, d_W]``.
+        zhat, C: predicted observations ``(L, 4)`` and joint covariance ``(4L, 4L)`` of the
+            candidates (the engine's linearized ``predict_observations``, without R).
+        plane_map: the landmark extents.
+    """
+    settings = settings or AssociationSettings()
+    z = np.asarray(z, dtype=float).reshape(-1, 4)
+    noises = np.asarray(noises, dtype=float).reshape(-1, 4, 4)
+    zhat = np.asarray(zhat, dtype=float).reshape(-1, 4)
+    landmark_planes = np.asarray(landmark_planes, dtype=float).reshape(-1, 4)
+    M, L = len(z), len(landmark_ids)
+    d2 = innovation_mahalanobis(z, noises, zhat, np.asarray(C, dtype=float))
+    gated = d2 <= settings.gate
+    feasible = np.zeros((M, L), dtype=bool)
+    for i, j in zip(*np.nonzero(gated)):
+        feat = features[i]
+        G, _, H = transfer_extent(xv, feat.centroid, feat.scatter, feat.hull)
+        ext = plane_map.extents[landmark_ids[j]]
+        feasible[i, j] = extent_overlap(landmark_planes[j], ext, G, H, settings.extent_margin)[0]
+
+    result = Association()
+    assigned: dict[int, int] = {}
+    if feasible.any():
+        cost = np.where(feasible, d2, 1e12)
+        rows, cols = linear_sum_assignment(cost)
+        for i, j in zip(rows, cols):
+            if feasible[i, j]:
+                assigned[int(i)] = int(j)
+    for i in range(M):
+        n_gated, n_ext = int(gated[i].sum()), int(feasible[i].sum())
+        if i in assigned:
+            j = assigned[i]
+            lid = landmark_ids[j]
+            result.matches.append((i, lid))
+            result.decisions.append(Decision(i, "match", lid, float(d2[i, j]), n_gated, n_ext,
+                                             "passed gate and extent test"))
+        elif n_ext > 0:
+            j = int(np.argmin(np.where(feasible[i], d2[i], np.inf)))
+            lid = landmark_ids[j]
+            result.extent_only.append((i, lid))
+            result.decisions.append(Decision(i, "extent", lid, float(d2[i, j]), n_gated, n_ext,
+                                             "landmark already updated by a closer measurement"))
+        else:
+            best = float(d2[i].min()) if L else None
+            reason = ("no landmark in view" if L == 0 else
+                      "outside the chi2 gate" if n_gated == 0 else "gated but extents apart")
+            result.new.append(i)
+            result.decisions.append(Decision(i, "new", None, best, n_gated, n_ext, reason))
+    return result
