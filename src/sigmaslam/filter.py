@@ -1,0 +1,330 @@
+"""Gaussian filter operations on ``(x, P)`` with any moment-matching rule (paper §2.3, §3.2-3.3).
+
+* :func:`predict` — time update, eqs 8-10 / 17, control noise handled by augmenting the state with
+  the control (eq 22) and optional additive process noise (eq 7);
+* :func:`update` — measurement update, eqs 11-13 / 18 / 24-25;
+* :func:`augment_moments` / :func:`augment` — state augmentation with new components
+  ``y = g(x_s, z)``, eq 26.
+
+**Sub-states.** Each operation may act on a sub-state ``s`` (``indices``): the rule runs on
+``(x_s, P_ss)`` only and the result reaches the rest ``r`` of the state by statistical linear
+regression, ``P_ry = P_rs P_ss⁻¹ P_sy`` — exact for the Gaussian conditional, and what makes a SLAM
+update O(n²) and a prediction O(n). ``indices=None`` is the full-state formulation.
+
+**In place.** :func:`predict` and :func:`update` overwrite ``x`` and ``P`` (so a prediction really
+costs O(n), not an O(n²) copy); :func:`augment` returns new, larger arrays.
+
+**Batch axis.** ``x (B, n)`` and ``P (B, n, n)`` hold B independent problems advancing in
+lock-step (same indices); controls, measurements and noise may be per problem (leading ``B``) or
+shared.
+
+**Covariance health.** Rules with negative weights (the stochastic rule's ``w_0``) can produce a
+joint covariance that is not positive semi-definite. Every operation checks the conditional
+covariance it adds (the Schur complement ``P_yy − P_ys P_ss⁻¹ P_sy``, i.e. the noise part) and, if it
+is indefinite, projects it onto the PSD cone; such repairs are counted in :class:`CovarianceHealth`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ParameterError
+from .gaussian.base import MomentRule, Residual, TransformResult
+from .linalg import block_diag, log_det_psd, project_psd, solve_psd, symmetrize
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class CovarianceHealth:
+    """Counts of covariance repairs: how often a rule's output had to be made PSD."""
+
+    checks: int = 0
+    repairs: int = 0
+    by_operation: dict[str, int] = field(default_factory=dict)
+
+    def record(self, operation: str, n_checked: int, n_repaired: int) -> None:
+        self.checks += n_checked
+        if n_repaired:
+            self.repairs += n_repaired
+            self.by_operation[operation] = self.by_operation.get(operation, 0) + n_repaired
+
+    def as_dict(self) -> dict:
+        return {"checks": self.checks, "repairs": self.repairs, "by_operation": dict(self.by_operation)}
+
+
+@dataclass
+class UpdateRecord:
+    """What a measurement update saw: innovation ``ν = z ⊖ ẑ``, its covariance ``S = P_zz + R``,
+    the normalized innovation squared ``NIS = νᵀ S⁻¹ ν`` and the Gaussian log-likelihood."""
+
+    innovation: Array
+    innovation_cov: Array
+    nis: Array | float
+    log_likelihood: Array | float
+    predicted: Array
+    n_iterations: int | NDArray[np.int64] = 1
+
+
+def _as_state(x: Array, P: Array) -> tuple[bool, int]:
+    if not isinstance(x, np.ndarray) or not isinstance(P, np.ndarray):
+        raise ParameterError("state and covariance must be numpy arrays (they are updated in place)")
+    if x.ndim not in (1, 2) or P.shape != (*x.shape, x.shape[-1]):
+        raise ParameterError(f"state of shape {x.shape} and covariance of shape {P.shape} do not match")
+    return x.ndim == 2, x.shape[-1]
+
+
+def _sub(x: Array, P: Array, s: NDArray[np.intp]) -> tuple[Array, Array]:
+    return x[..., s], P[..., s[:, None], s[None, :]]
+
+
+def _complement(n: int, s: NDArray[np.intp]) -> NDArray[np.intp]:
+    mask = np.ones(n, dtype=bool)
+    mask[s] = False
+    return np.flatnonzero(mask)
+
+
+def _indices(indices, n: int) -> NDArray[np.intp] | None:
+    if indices is None:
+        return None
+    s = np.asarray(indices, dtype=np.intp).ravel()
+    if s.size == 0 or s.min() < 0 or s.max() >= n or np.unique(s).size != s.size:
+        raise ParameterError(f"sub-state indices must be distinct and within [0, {n})")
+    return None if s.size == n and np.array_equal(s, np.arange(n)) else s
+
+
+def _guard(cond: Array, op: str, health: CovarianceHealth | None) -> tuple[Array, Array]:
+    """Project a conditional (Schur-complement) covariance onto the PSD cone; return it and the change."""
+    fixed, bad = project_psd(cond)
+    if health is not None:
+        health.record(op, int(np.size(bad)), int(np.count_nonzero(bad)))
+    return fixed, fixed - symmetrize(cond)
+
+
+def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
+    C = np.asarray(C, dtype=float)
+    if C.shape[-2:] != (k, k):
+        raise ParameterError(f"{name} must be {k}×{k}, got shape {C.shape}")
+    if not np.all(np.isfinite(C)):
+        raise ParameterError(f"{name} contains NaN or Inf")
+    return np.broadcast_to(C, (*lead, k, k))
+
+
+def predict(
+    rule: MomentRule,
+    x: Array,
+    P: Array,
+    f: Callable[..., Array],
+    *,
+    u: Array | None = None,
+    Q: Array | None = None,
+    additive_noise: Array | None = None,
+    indices=None,
+    residual: Residual | None = None,
+    normalize: Callable[[Array], Array] | None = None,
+    health: CovarianceHealth | None = None,
+) -> TransformResult:
+    """Time update ``x⁻ = E[f(x, u)]``, ``P⁻ = Cov[f(x, u)] + Q_add`` (eqs 8-10, 17, 22-23), in place.
+
+    Args:
+        f: process model. With a control ``u``, ``f(x_s, u)`` on stacked points
+            ``(N, n_s), (N, n_u) -> (N, n_s)``; without, ``f(x_s)``.
+        u, Q: control mean and its noise covariance; the rule runs on the augmented
+            ``[x_s, u] ~ N([x̄_s, u], blockdiag(P_ss, Q))`` (eq 22), so non-additive control noise is
+            propagated through ``f``.
+        additive_noise: covariance added to the predicted sub-state (the ``w`` of eq 7).
+        indices: the sub-state ``s`` the model changes (the vehicle); ``None`` for the full state.
+        residual: ``a ⊖ b`` on the state (angle components wrapped) for the predicted mean.
+        normalize: applied to the predicted mean (e.g. wrap the heading).
+    Returns:
+        The rule's :class:`~sigmaslam.gaussian.TransformResult` (its ``cross`` w.r.t. ``[x_s, u]``).
+    """
+    _, n = _as_state(x, P)
+    s = _indices(indices, n)
+    xs, Pss = (x, P) if s is None else _sub(x, P, s)
+    ns = xs.shape[-1]
+    lead = x.shape[:-1]
+    if u is not None:
+        u = np.broadcast_to(np.asarray(u, dtype=float), (*lead, np.shape(u)[-1]))
+        nu = u.shape[-1]
+        Qb = _broadcast_cov(Q if Q is not None else np.zeros((nu, nu)), nu, lead, "control noise Q")
+        m_a = np.concatenate([xs, u], axis=-1)
+        P_a = block_diag(Pss, Qb)
+
+        def f_a(points: Array) -> Array:
+            return f(points[..., :ns], points[..., ns:])
+
+        res = rule.transform(f_a, m_a, P_a, residual=residual)
+    else:
+        res = rule.transform(f, xs, Pss, residual=residual)
+    y, Pyy, Pay = res.mean, res.cov, res.cross
+    if y.shape[-1] != ns:
+        raise ParameterError(f"process model returned {y.shape[-1]} components for a sub-state of {ns}")
+    Psy = Pay[..., :ns, :]
+    if additive_noise is not None:
+        Pyy = Pyy + _broadcast_cov(additive_noise, ns, lead, "process noise")
+    if normalize is not None:
+        y = normalize(y)
+
+    gain = solve_psd(Pss, Psy)  # P_ss⁻¹ P_sy (pseudo-inverse where P_ss is singular)
+    explained = np.swapaxes(Psy, -1, -2) @ gain
+    _, delta = _guard(Pyy - explained, "predict", health)
+    Pyy = symmetrize(Pyy + delta)
+    if s is None:
+        x[...] = y
+        P[...] = Pyy
+        return res
+    r = _complement(n, s)
+    Pry = P[..., r[:, None], s[None, :]] @ gain
+    x[..., s] = y
+    P[..., s[:, None], s[None, :]] = Pyy
+    P[..., r[:, None], s[None, :]] = Pry
+    P[..., s[:, None], r[None, :]] = np.swapaxes(Pry, -1, -2)
+    return res
+
+
+def update(
+    rule: MomentRule,
+    x: Array,
+    P: Array,
+    h: Callable[[Array], Array],
+    z: Array,
+    R: Array,
+    *,
+    indices=None,
+    residual: Residual | None = None,
+    joseph: bool = False,
+    health: CovarianceHealth | None = None,
+) -> UpdateRecord:
+    """Measurement update (eqs 11-13, 18, 24-25), in place.
+
+    ``ẑ = E[h(x_s)]``, ``S = P_zz + R``, ``P_xz`` from the rule (on ``s``) carried to the whole state
+    by regression, ``K = P_xz S⁻¹`` through a Cholesky solve, ``x⁺ = x⁻ + K ν`` and
+    ``P⁺ = P⁻ − K S Kᵀ``, symmetrized. With ``joseph=True`` the covariance is
+    ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` with the statistically linearized ``H = P_zs P_ss⁻¹``, which
+    stays PSD under round-off.
+
+    Args:
+        h: observation model on sub-state points ``(N, n_s) -> (N, k)``.
+        z: the measurement ``(k,)`` or ``(B, k)``.
+        R: measurement noise ``(k, k)`` or ``(B, k, k)``.
+        indices: the sub-state the observation depends on (vehicle + observed landmarks).
+        residual: ``a ⊖ b`` on measurements (bearing wrap), for ``ẑ`` and ``ν``.
+    """
+    batched, n = _as_state(x, P)
+    s = _indices(indices, n)
+    xs, Pss = (x, P) if s is None else _sub(x, P, s)
+    lead = x.shape[:-1]
+    res = rule.transform(h, xs, Pss, residual=residual)
+    zhat, Pzz, Psz = res.mean, res.cov, res.cross
+    k = zhat.shape[-1]
+    z = np.broadcast_to(np.asarray(z, dtype=float), (*lead, k))
+    if not np.all(np.isfinite(z)):
+        raise ParameterError("measurement contains NaN or Inf")
+    Rb = _broadcast_cov(R, k, lead, "measurement noise R")
+
+    gain = solve_psd(Pss, Psz)  # P_ss⁻¹ P_sz: H_sᵀ of the statistical linearization
+    explained = np.swapaxes(Psz, -1, -2) @ gain
+    _, delta = _guard(Pzz + Rb - explained, "update", health)
+    S = symmetrize(Pzz + Rb + delta)
+    if s is None:
+        Pxz = Psz
+    else:
+        Pxz = P[..., :, s] @ gain
+        Pxz[..., s, :] = Psz
+    nu = residual(z, zhat) if residual is not None else z - zhat
+    L = np.linalg.cholesky(S)
+    # K = P_xz S⁻¹ = W L⁻¹ with W = P_xz L⁻ᵀ; then K S Kᵀ = W Wᵀ.
+    W = np.swapaxes(np.linalg.solve(L, np.swapaxes(Pxz, -1, -2)), -1, -2)  # (…, n, k)
+    white = np.linalg.solve(L, nu[..., None])[..., 0]  # L⁻¹ ν
+    dx = (W @ white[..., None])[..., 0]
+    x += dx
+    if joseph:
+        K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), np.swapaxes(W, -1, -2)), -1, -2)
+        HPHt = explained  # H P Hᵀ on the sub-state = P_zs P_ss⁻¹ P_sz
+        KPxz = K @ np.swapaxes(Pxz, -1, -2)
+        P -= KPxz + np.swapaxes(KPxz, -1, -2)
+        P += K @ (HPHt + Rb) @ np.swapaxes(K, -1, -2)
+    else:
+        P -= W @ np.swapaxes(W, -1, -2)
+    P[...] = symmetrize(P)
+    nis = np.sum(white**2, axis=-1)
+    loglik = -0.5 * (nis + log_det_psd(S) + k * np.log(2.0 * np.pi))
+    if not batched:
+        nis, loglik = float(nis), float(loglik)
+    return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
+
+
+def augment_moments(
+    rule: MomentRule,
+    x: Array,
+    P: Array,
+    g: Callable[[Array, Array], Array],
+    z: Array,
+    R: Array,
+    *,
+    indices=None,
+    residual: Residual | None = None,
+    health: CovarianceHealth | None = None,
+) -> tuple[Array, Array, Array]:
+    """Moments of new state components ``y = g(x_s, z)`` with ``z ~ N(z, R)`` (eq 26).
+
+    The rule runs on ``[x_s, z] ~ N([x̄_s, z], blockdiag(P_ss, R))``; the cross-covariance to the
+    whole state is ``P_xy = P_xs P_ss⁻¹ P_sy``. Returns ``(ȳ, P_yy, P_xy)`` with ``P_xy`` of shape
+    ``(…, n, n_y)``.
+    """
+    _, n = _as_state(x, P)
+    s = _indices(indices, n)
+    xs, Pss = (x, P) if s is None else _sub(x, P, s)
+    ns = xs.shape[-1]
+    lead = x.shape[:-1]
+    z = np.broadcast_to(np.asarray(z, dtype=float), (*lead, np.shape(z)[-1]))
+    if not np.all(np.isfinite(z)):
+        raise ParameterError("measurement contains NaN or Inf")
+    k = z.shape[-1]
+    Rb = _broadcast_cov(R, k, lead, "measurement noise R")
+
+    def g_a(points: Array) -> Array:
+        return g(points[..., :ns], points[..., ns:])
+
+    res = rule.transform(g_a, np.concatenate([xs, z], axis=-1), block_diag(Pss, Rb), residual=residual)
+    y, Pyy, Pay = res.mean, res.cov, res.cross
+    Psy = Pay[..., :ns, :]
+    gain = solve_psd(Pss, Psy)
+    explained = np.swapaxes(Psy, -1, -2) @ gain
+    _, delta = _guard(Pyy - explained, "augment", health)
+    Pyy = symmetrize(Pyy + delta)
+    if s is None:
+        return y, Pyy, Psy
+    Pxy = P[..., :, s] @ gain
+    Pxy[..., s, :] = Psy
+    return y, Pyy, Pxy
+
+
+def augment(
+    rule: MomentRule,
+    x: Array,
+    P: Array,
+    g: Callable[[Array, Array], Array],
+    z: Array,
+    R: Array,
+    *,
+    indices=None,
+    residual: Residual | None = None,
+    health: CovarianceHealth | None = None,
+) -> tuple[Array, Array]:
+    """Append ``y = g(x_s, z)`` to the state (eq 26): returns the new ``(x, P)``.
+
+    ``P_new = [[P, P_xy], [P_yx, P_yy]]`` with the moments of :func:`augment_moments`.
+    """
+    y, Pyy, Pxy = augment_moments(
+        rule, x, P, g, z, R, indices=indices, residual=residual, health=health
+    )
+    x_new = np.concatenate([x, y], axis=-1)
+    top = np.concatenate([P, Pxy], axis=-1)
+    bottom = np.concatenate([np.swapaxes(Pxy, -1, -2), Pyy], axis=-1)
+    return x_new, np.concatenate([top, bottom], axis=-2)

@@ -1,0 +1,154 @@
+"""What every moment-matching rule shares: the result type and the weighted-moment reduction.
+
+A rule approximates, for ``x ~ N(m, P)`` and ``y = f(x)``, the moments of the paper's eq 1:
+
+    ȳ = E[f(x)],   P_y = E[(y − ȳ)(y − ȳ)ᵀ],   P_xy = E[(x − m)(y − ȳ)ᵀ].
+
+Sigma-point rules (eqs 2-6 and Algorithm 1) place points ``χ_i = m + S ξ_i`` with ``S Sᵀ = P``
+and weights ``w_i`` and reduce them as in eq 4. All arrays may carry a leading batch axis ``B``
+(independent problems advancing in lock-step); ``f`` is then called once on all ``B · N`` points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ParameterError
+from ..linalg import sqrt_psd
+
+Array = NDArray[np.float64]
+#: ``residual(a, b) -> a − b`` with angles wrapped; broadcasts over leading axes.
+Residual = Callable[[Array, Array], Array]
+#: ``mean(Y, w) -> ȳ`` for points ``Y (..., N, k)`` and weights ``w (..., N)`` summing to one.
+MeanFunction = Callable[[Array, Array], Array]
+Function = Callable[[Array], Array]
+
+
+@dataclass
+class TransformResult:
+    """Moments of ``y = f(x)``; unpacks as ``m_y, P_y, P_xy = result``.
+
+    Attributes:
+        mean: ``ȳ``, shape ``(k,)`` or ``(B, k)``.
+        cov: ``P_y``, shape ``(k, k)`` or ``(B, k, k)`` (no noise added).
+        cross: ``P_xy``, shape ``(n, k)`` or ``(B, n, k)``.
+        n_iterations: iterations of the stochastic rule used (int, or ``(B,)`` when batched); 1 for
+            deterministic rules.
+        error: the stochastic rule's error estimate ``‖V_N‖`` of the mean (squared standard error),
+            ``None`` for deterministic rules.
+        n_evaluations: how many points ``f`` was evaluated at (per problem).
+    """
+
+    mean: Array
+    cov: Array
+    cross: Array
+    n_iterations: int | NDArray[np.int64] = 1
+    error: float | Array | None = None
+    n_evaluations: int = 0
+
+    def __iter__(self):
+        return iter((self.mean, self.cov, self.cross))
+
+
+class MomentRule(Protocol):
+    """The interface every rule implements (EKF linearization, UKF, CKF, stochastic integration)."""
+
+    name: str
+
+    def transform(
+        self,
+        f: Function,
+        m: Array,
+        P: Array,
+        residual: Residual | None = None,
+        mean: MeanFunction | None = None,
+    ) -> TransformResult: ...
+
+
+def check_inputs(m: Array, P: Array) -> tuple[Array, Array, bool]:
+    """Validate shapes and finiteness of ``(m, P)``; return float arrays and whether batched."""
+    m = np.asarray(m, dtype=float)
+    P = np.asarray(P, dtype=float)
+    if m.ndim not in (1, 2) or P.shape != (*m.shape, m.shape[-1]):
+        raise ParameterError(f"mean of shape {m.shape} and covariance of shape {P.shape} do not match")
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(P))):
+        raise ParameterError("mean or covariance contains NaN or Inf")
+    return m, P, m.ndim == 2
+
+
+def evaluate(f: Function, X: Array) -> Array:
+    """Evaluate ``f`` once on all points ``X (..., N, n)``, reshaped to ``(B·N, n)``."""
+    lead = X.shape[:-1]
+    Y = np.asarray(f(X.reshape(-1, X.shape[-1])), dtype=float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    if Y.shape[0] != int(np.prod(lead)):
+        raise ParameterError(f"model returned {Y.shape[0]} rows for {int(np.prod(lead))} points")
+    return Y.reshape(*lead, Y.shape[-1])
+
+
+def weighted_mean(Y: Array, w: Array, residual: Residual | None, mean: MeanFunction | None) -> Array:
+    """``ȳ = Σ w_i y_i`` (eq 4), or with a residual, ``y_ref + Σ w_i (y_i ⊖ y_ref)``.
+
+    The residual form is valid for any weights summing to one, negative ones included (unlike the
+    circular mean of sines and cosines), as long as the points spread less than π around the
+    reference point ``y_ref = y_0``.
+    """
+    if mean is not None:
+        return np.asarray(mean(Y, w), dtype=float)
+    if residual is None:
+        return np.einsum("...n,...nk->...k", w, Y)
+    ref = Y[..., :1, :]
+    return ref[..., 0, :] + np.einsum("...n,...nk->...k", w, residual(Y, ref))
+
+
+def sigma_points(m: Array, S: Array, xi: Array) -> tuple[Array, Array]:
+    """Points ``χ_i = m + S ξ_i`` and their deviations ``S ξ_i`` for unit points ``ξ (…, N, n)``."""
+    dX = xi @ np.swapaxes(S, -1, -2)
+    return m[..., None, :] + dX, dX
+
+
+def reduce_moments(
+    dX: Array, Y: Array, wm: Array, wc: Array, residual: Residual | None, mean: MeanFunction | None
+) -> tuple[Array, Array, Array]:
+    """Eq 4: ``ȳ``, ``P_y`` and ``P_xy`` of evaluated points ``Y (…, N, k)`` with deviations ``dX``.
+
+    Covariances are centred moments (``y_i − ȳ`` first); the cross-covariance uses
+    ``χ_i − m = S ξ_i`` exactly.
+    """
+    y_mean = weighted_mean(Y, wm, residual, mean)
+    dY = residual(Y, y_mean[..., None, :]) if residual is not None else Y - y_mean[..., None, :]
+    wdY = wc[..., :, None] * dY
+    P_y = np.swapaxes(wdY, -1, -2) @ dY
+    P_xy = np.swapaxes(dX, -1, -2) @ wdY
+    return y_mean, 0.5 * (P_y + np.swapaxes(P_y, -1, -2)), P_xy
+
+
+class SigmaPointRule:
+    """Base of the deterministic sigma-point rules: subclasses give unit points and weights."""
+
+    name = "sigma-point"
+
+    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+        """Unit points ``ξ (N, n)``, mean weights and covariance weights ``(N,)``."""
+        raise NotImplementedError
+
+    def transform(
+        self,
+        f: Function,
+        m: Array,
+        P: Array,
+        residual: Residual | None = None,
+        mean: MeanFunction | None = None,
+    ) -> TransformResult:
+        """Moments of ``y = f(x)``, ``x ~ N(m, P)`` by eqs 3-4 (batched over a leading axis)."""
+        m, P, _ = check_inputs(m, P)
+        xi, wm, wc = self.unit_points(m.shape[-1])
+        X, dX = sigma_points(m, sqrt_psd(P), xi)
+        y, Py, Pxy = reduce_moments(dX, evaluate(f, X), wm, wc, residual, mean)
+        return TransformResult(y, Py, Pxy, 1, None, xi.shape[0])
