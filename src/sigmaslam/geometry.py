@@ -225,3 +225,26 @@ def so3_exp(w: ArrayLike) -> Array:
     s = np.where(small, 0.0, np.sin(th))[..., None, None]
     c = np.where(small, 0.0, 1.0 - np.cos(th))[..., None, None]
     return np.eye(3) + s * K + c * (K @ K)
+
+
+def odometry_increments(poses: ArrayLike) -> Array:
+    """Relative rigid motions ``U_k = T_{k-1}⁻¹ T_k`` (k = 1..N-1) of a pose sequence ``(N, 4, 4)``.
+
+    ``U_k`` is the motion from pose k-1 to pose k expressed in frame k-1: what an odometer
+    reports (the control u of the paper's eq 30, as an SE(3) matrix). Returns ``(N-1, 4, 4)``.
+    """
+    T = np.asarray(poses, dtype=float)
+    return relative_pose(T[:-1], T[1:])
+
+
+def integrate_increments(start: ArrayLike, increments: ArrayLike) -> Array:
+    """Poses ``T_0 = start``, ``T_k = T_{k-1} U_k`` from relative motions ``U`` ``(K, 4, 4)``.
+
+    The inverse of :func:`odometry_increments`: dead reckoning. Returns ``(K+1, 4, 4)``.
+    """
+    U = np.asarray(increments, dtype=float)
+    T = np.empty((U.shape[0] + 1, 4, 4))
+    T[0] = np.asarray(start, dtype=float)
+    for k in range(U.shape[0]):  # a recurrence: each pose needs the previous one
+        T[k + 1] = T[k] @ U[k]
+    return T

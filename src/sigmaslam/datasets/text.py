@@ -1,0 +1,149 @@
+"""Whitespace-separated numeric text files, read fast, with errors that name the file and the line.
+
+The fast path hands the whole file to numpy's C parser. Only when that fails does a slow pass
+walk the lines to find the first bad one, so a malformed file costs time only when it is wrong.
+Lines starting with ``#`` (and trailing ``# ...`` comments) and blank lines are skipped anywhere;
+non-numeric lines are skipped only before the first numeric line (a header). Inside the data a
+non-numeric line or a line with the wrong number of values is an error.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import warnings
+from collections.abc import Collection
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+
+
+def _numbers(s: str) -> list[float] | None:
+    try:
+        return [float(tok) for tok in s.split()]
+    except ValueError:
+        return None
+
+
+def _strip(line: str) -> str:
+    return line.split("#", 1)[0].strip()
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    """The file's text (UTF-8, undecodable bytes replaced), or an :class:`InputError`."""
+    try:
+        return Path(path).read_bytes().decode("utf-8", errors="replace")
+    except OSError as exc:
+        raise InputError(path, f"cannot read file ({exc.strerror})") from exc
+
+
+def _header_lines(text: str) -> int:
+    """Number of leading lines before the first numeric one (header, comments, blanks)."""
+    pos, count = 0, 0
+    while pos < len(text):
+        end = text.find("\n", pos)
+        end = len(text) if end < 0 else end
+        s = _strip(text[pos:end])
+        if s and _numbers(s) is not None:
+            return count
+        count += 1
+        pos = end + 1
+    return count
+
+
+def _find_bad_line(path: str | os.PathLike[str], text: str, skip: int,
+                   columns: Collection[int] | None, finite: bool) -> InputError:
+    expected = None
+    for k, line in enumerate(text.splitlines()[skip:], start=skip + 1):
+        s = _strip(line)
+        if not s:
+            continue
+        values = _numbers(s)
+        shown = s if len(s) <= 60 else s[:57] + "..."
+        if values is None:
+            return InputError(path, f"not a line of numbers: {shown!r}", line=k)
+        if expected is None:
+            expected = len(values)
+            if columns is not None and expected not in columns:
+                want = " or ".join(str(c) for c in sorted(columns))
+                return InputError(path, f"expected {want} numbers per line, found {expected}: {shown!r}",
+                                  line=k)
+        elif len(values) != expected:
+            return InputError(path, f"expected {expected} numbers as on the lines before, "
+                                    f"found {len(values)}: {shown!r}", line=k)
+        if finite and not np.all(np.isfinite(values)):
+            return InputError(path, f"non-finite number: {shown!r}", line=k)
+    return InputError(path, "unreadable numeric data")
+
+
+def read_numeric_table(path: str | os.PathLike[str], columns: Collection[int] | None = None, *,
+                       header: bool = True, finite: bool = True,
+                       text: str | None = None) -> NDArray[np.float64]:
+    """Rows of numbers ``(M, k)`` from a whitespace-separated text file.
+
+    Args:
+        path: the file (also used in error messages).
+        columns: allowed numbers per line (all lines must agree); ``None`` allows any count.
+        header: skip non-numeric lines before the first numeric one.
+        finite: reject NaN and infinities.
+        text: the file's content when the caller has already read it.
+
+    Raises:
+        InputError: ``path:line: message`` for the first malformed line.
+    """
+    if text is None:
+        text = read_text(path)
+    skip = _header_lines(text) if header else 0
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            table = np.loadtxt(io.StringIO(text), comments="#", skiprows=skip, ndmin=2, dtype=float)
+    except ValueError:
+        raise _find_bad_line(path, text, skip, columns, finite) from None
+    if table.size == 0:
+        return np.empty((0, min(columns) if columns else 0))
+    if (columns is not None and table.shape[1] not in columns) or (finite and not np.isfinite(table).all()):
+        raise _find_bad_line(path, text, skip, columns, finite)
+    return table
+
+
+def format_fixed(values: NDArray[np.float64], decimals: int) -> bytes:
+    """Rows of numbers as text with ``decimals`` digits after the point, one row per line.
+
+    Vectorized (no per-number Python formatting): about ten times faster than ``np.savetxt`` for
+    the 20,000-line scans of the synthetic campus. Fields are right-aligned to a common width and
+    separated by at least one space; values are rounded half to even at the last digit.
+    """
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 2:
+        raise ValueError(f"values must be a 2-D array, got shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError("cannot format non-finite values")
+    n, k = v.shape
+    q = np.rint(np.abs(v) * 10.0**decimals).astype(np.int64)
+    ndig = max(decimals + 1, len(str(int(q.max()))) if q.size else 1)
+    if ndig > 18:
+        raise ValueError("values too large for fixed-point formatting")
+    dot = 1 if decimals else 0
+    width = 1 + ndig + dot  # sign, digits, decimal point
+    digits = np.empty((n, k, ndig), dtype=np.uint8)  # digit j is the j-th least significant
+    rest = q.copy()
+    for j in range(ndig):  # a loop over the ≤ 18 digit positions, not over numbers
+        digits[..., j] = rest % 10
+        rest //= 10
+    pow10 = 10 ** np.arange(ndig, dtype=np.int64)
+    nsig = np.maximum(decimals + 1, (q[..., None] >= pow10).sum(axis=-1))
+    j = np.arange(ndig)
+    col = np.where(j < decimals, width - 1 - j, width - 1 - dot - j)
+    out = np.full((n, k, width + 1), ord(" "), dtype=np.uint8)
+    out[..., col] = np.where(j < nsig[..., None], digits + ord("0"), ord(" "))
+    if decimals:
+        out[..., width - 1 - decimals] = ord(".")
+    neg = (v < 0) & (q > 0)
+    rows, fields = np.nonzero(neg)
+    out[rows, fields, col[nsig[neg] - 1] - 1] = ord("-")
+    out[:, -1, width] = ord("\n")
+    return out.tobytes()
