@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from .errors import ParameterError
 from .gaussian.base import MomentRule, Residual, TransformResult
-from .linalg import block_diag, log_det_psd, project_psd, solve_psd, symmetrize
+from .linalg import block_diag, project_psd, solve_psd, symmetrize
 
 Array = NDArray[np.float64]
 
@@ -109,9 +109,15 @@ def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
     C = np.asarray(C, dtype=float)
     if C.shape[-2:] != (k, k):
         raise ParameterError(f"{name} must be {k}×{k}, got shape {C.shape}")
-    if not np.all(np.isfinite(C)):
+    if not np.isfinite(C).all():
         raise ParameterError(f"{name} contains NaN or Inf")
-    return np.broadcast_to(C, (*lead, k, k))
+    return C if C.shape[:-2] == lead else np.broadcast_to(C, (*lead, k, k))
+
+
+def _needs_guard(rule: MomentRule, n: int) -> bool:
+    """Whether the rule can return a joint covariance that is not PSD (negative weights)."""
+    check = getattr(rule, "indefinite_possible", None)
+    return True if check is None else bool(check(n))
 
 
 def predict(
@@ -170,10 +176,13 @@ def predict(
     if normalize is not None:
         y = normalize(y)
 
-    gain = solve_psd(Pss, Psy)  # P_ss⁻¹ P_sy (pseudo-inverse where P_ss is singular)
-    explained = np.swapaxes(Psy, -1, -2) @ gain
-    _, delta = _guard(Pyy - explained, "predict", health)
-    Pyy = symmetrize(Pyy + delta)
+    guard = _needs_guard(rule, ns + (0 if u is None else u.shape[-1]))
+    if guard or s is not None:
+        gain = solve_psd(Pss, Psy)  # P_ss⁻¹ P_sy (pseudo-inverse where P_ss is singular)
+    if guard:
+        _, delta = _guard(Pyy - np.swapaxes(Psy, -1, -2) @ gain, "predict", health)
+        Pyy = Pyy + delta
+    Pyy = symmetrize(Pyy)
     if s is None:
         x[...] = y
         P[...] = Pyy
@@ -227,10 +236,16 @@ def update(
         raise ParameterError("measurement contains NaN or Inf")
     Rb = _broadcast_cov(R, k, lead, "measurement noise R")
 
-    gain = solve_psd(Pss, Psz)  # P_ss⁻¹ P_sz: H_sᵀ of the statistical linearization
-    explained = np.swapaxes(Psz, -1, -2) @ gain
-    _, delta = _guard(Pzz + Rb - explained, "update", health)
-    S = symmetrize(Pzz + Rb + delta)
+    guard = _needs_guard(rule, xs.shape[-1])
+    if guard or joseph or s is not None:
+        gain = solve_psd(Pss, Psz)  # P_ss⁻¹ P_sz: H_sᵀ of the statistical linearization
+    S = Pzz + Rb
+    if guard or joseph:
+        explained = np.swapaxes(Psz, -1, -2) @ gain  # H P Hᵀ on the sub-state
+    if guard:
+        _, delta = _guard(S - explained, "update", health)
+        S = S + delta
+    S = symmetrize(S)
     if s is None:
         Pxz = Psz
     else:
@@ -245,7 +260,7 @@ def update(
     x += dx
     if joseph:
         K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), np.swapaxes(W, -1, -2)), -1, -2)
-        HPHt = explained  # H P Hᵀ on the sub-state = P_zs P_ss⁻¹ P_sz
+        HPHt = explained
         KPxz = K @ np.swapaxes(Pxz, -1, -2)
         P -= KPxz + np.swapaxes(KPxz, -1, -2)
         P += K @ (HPHt + Rb) @ np.swapaxes(K, -1, -2)
@@ -253,7 +268,8 @@ def update(
         P -= W @ np.swapaxes(W, -1, -2)
     P[...] = symmetrize(P)
     nis = np.sum(white**2, axis=-1)
-    loglik = -0.5 * (nis + log_det_psd(S) + k * np.log(2.0 * np.pi))
+    log_det = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+    loglik = -0.5 * (nis + log_det + k * np.log(2.0 * np.pi))
     if not batched:
         nis, loglik = float(nis), float(loglik)
     return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
@@ -294,10 +310,13 @@ def augment_moments(
     res = rule.transform(g_a, np.concatenate([xs, z], axis=-1), block_diag(Pss, Rb), residual=residual)
     y, Pyy, Pay = res.mean, res.cov, res.cross
     Psy = Pay[..., :ns, :]
-    gain = solve_psd(Pss, Psy)
-    explained = np.swapaxes(Psy, -1, -2) @ gain
-    _, delta = _guard(Pyy - explained, "augment", health)
-    Pyy = symmetrize(Pyy + delta)
+    guard = _needs_guard(rule, ns + k)
+    if guard or s is not None:
+        gain = solve_psd(Pss, Psy)
+    if guard:
+        _, delta = _guard(Pyy - np.swapaxes(Psy, -1, -2) @ gain, "augment", health)
+        Pyy = Pyy + delta
+    Pyy = symmetrize(Pyy)
     if s is None:
         return y, Pyy, Psy
     Pxy = P[..., :, s] @ gain

@@ -9,7 +9,6 @@ rank-deficient plane covariance).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
@@ -41,19 +40,15 @@ def sqrt_psd(P: Array) -> Array:
 def solve_psd(A: Array, B: Array, rcond: float = 1e-12) -> Array:
     """Solve ``A X = B`` for symmetric positive (semi-)definite ``A`` without forming ``A⁻¹``.
 
-    Uses a Cholesky factorization; when ``A`` is singular the minimum-norm (pseudo-inverse)
-    solution on the range of ``A`` is returned, which is the correct regression gain
-    ``P_ss⁺ P_sy`` of a Gaussian whose sub-block has zero variance in some directions.
+    A Cholesky factorization tests positive definiteness first; when ``A`` is singular the
+    minimum-norm (pseudo-inverse) solution on the range of ``A`` is returned, which is the correct
+    regression gain ``P_ss⁺ P_sy`` of a Gaussian whose sub-block has zero variance in some
+    directions (a vehicle with zero initial covariance).
     """
     try:
-        if A.ndim == 2:
-            c = scipy.linalg.cho_factor(A, lower=True, check_finite=False)
-            if np.any(np.diag(c[0]) <= 0):
-                raise np.linalg.LinAlgError("not positive definite")
-            return scipy.linalg.cho_solve(c, B, check_finite=False)
-        np.linalg.cholesky(A)  # raises when any member of the batch is not PD
+        np.linalg.cholesky(A)  # raises when A (or any member of a batch) is not PD
         return np.linalg.solve(A, B)
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError, ValueError):
+    except np.linalg.LinAlgError:
         lam, V = np.linalg.eigh(symmetrize(A))
         top = np.max(np.abs(lam), axis=-1, keepdims=True)
         inv = np.where(lam > rcond * np.maximum(top, 1e-300), 1.0 / np.where(lam == 0, 1.0, lam), 0.0)
@@ -61,13 +56,30 @@ def solve_psd(A: Array, B: Array, rcond: float = 1e-12) -> Array:
         return V @ (inv[..., :, None] * Vt_B)
 
 
+def is_psd(M: Array, rtol: float = 1e-10) -> bool:
+    """Whether every member of ``M`` is positive semi-definite up to ``rtol · max|diag|``.
+
+    One Cholesky of ``M + rtol · max|diag| · I`` (cheap), instead of an eigen-decomposition.
+    """
+    scale = np.max(np.abs(np.diagonal(M, axis1=-2, axis2=-1)), axis=-1, initial=0.0)
+    jitter = rtol * np.maximum(scale, 1e-300)
+    try:
+        np.linalg.cholesky(M + jitter[..., None, None] * np.eye(M.shape[-1]))
+        return True
+    except np.linalg.LinAlgError:
+        return False
+
+
 def project_psd(M: Array, floor: float = 0.0) -> tuple[Array, NDArray[np.bool_]]:
     """Nearest symmetric matrix with eigenvalues ``≥ floor`` and a mask of which members changed.
 
     A member is changed only when its smallest eigenvalue is below ``-tol`` with
-    ``tol = 1e-10 · max|λ|`` (plus ``floor``): round-off is left alone.
+    ``tol = 1e-10 · max|λ|`` (plus ``floor``): round-off is left alone. The common case (already
+    PSD) costs one Cholesky factorization.
     """
     Ms = symmetrize(M)
+    if floor == 0.0 and is_psd(Ms):
+        return Ms, np.zeros(Ms.shape[:-2], dtype=bool)
     lam, V = np.linalg.eigh(Ms)
     top = np.max(np.abs(lam), axis=-1)
     bad = lam[..., 0] < floor - 1e-10 * np.maximum(top, 1e-300)

@@ -8,7 +8,9 @@ from pathlib import Path
 import click
 
 #: benchmark name -> module under sigmaslam.benchmarks
-BENCHMARKS: dict[str, str] = {}
+BENCHMARKS: dict[str, str] = {
+    "filters": "filters",
+}
 
 
 @click.command()

@@ -9,16 +9,26 @@ exit status 2.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
-import click
+# SLAM works on many small matrices: a multi-threaded BLAS only adds synchronization (measured here:
+# a 601×30 by 30×30 product took 10.8 ms with 2 OpenBLAS threads on a busy 2-core machine, 0.19 ms
+# with one). Parallelism comes from worker processes instead. Set before numpy is first imported;
+# an explicit setting in the environment wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from .. import __version__
-from ..errors import SigmaslamError
+import click  # noqa: E402
+
+from .. import __version__  # noqa: E402
+from ..errors import SigmaslamError  # noqa: E402
 
 #: subcommand name -> (module, attribute, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
+    "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
+               "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
 }
 
 

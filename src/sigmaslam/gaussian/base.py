@@ -76,7 +76,7 @@ def check_inputs(m: Array, P: Array) -> tuple[Array, Array, bool]:
     P = np.asarray(P, dtype=float)
     if m.ndim not in (1, 2) or P.shape != (*m.shape, m.shape[-1]):
         raise ParameterError(f"mean of shape {m.shape} and covariance of shape {P.shape} do not match")
-    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(P))):
+    if not (np.isfinite(m).all() and np.isfinite(P).all()):
         raise ParameterError("mean or covariance contains NaN or Inf")
     return m, P, m.ndim == 2
 
@@ -134,9 +134,17 @@ class SigmaPointRule:
 
     name = "sigma-point"
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
-        """Unit points ``ξ (N, n)``, mean weights and covariance weights ``(N,)``."""
+    def _make_points(self, n: int) -> tuple[Array, Array, Array]:
         raise NotImplementedError
+
+    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+        """Unit points ``ξ (N, n)``, mean weights and covariance weights ``(N,)`` (cached per n)."""
+        cache = self.__dict__.setdefault("_points_cache", {})
+        if n not in cache:
+            cache[n] = tuple(np.asarray(a) for a in self._make_points(n))
+            for a in cache[n]:
+                a.setflags(write=False)
+        return cache[n]
 
     def transform(
         self,

@@ -16,7 +16,11 @@ class Cubature(SigmaPointRule):
 
     name = "ckf"
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+    def indefinite_possible(self, n: int) -> bool:
+        """Never: all weights are positive."""
+        return False
+
+    def _make_points(self, n: int) -> tuple[Array, Array, Array]:
         c = np.sqrt(n)
         eye = np.eye(n)
         xi = np.vstack([c * eye, -c * eye])

@@ -24,6 +24,10 @@ class Linearization:
 
     name = "ekf"
 
+    def indefinite_possible(self, n: int) -> bool:
+        """Never: ``J P Jᵀ`` is PSD whenever P is."""
+        return False
+
     def __init__(self, jacobian: Callable[[Array], Array] | None = None):
         self.jacobian = jacobian
 

@@ -112,6 +112,10 @@ class StochasticIntegration:
         self.eps = None if eps is None else float(eps)
         self.rng = rng if rng is not None else np.random.default_rng()
 
+    def indefinite_possible(self, n: int) -> bool:
+        """Always: ``w_0 = 1 − n/ρ²`` is negative in about a third of the draws."""
+        return True
+
     def transform(
         self,
         f: Function,

@@ -26,7 +26,12 @@ class Unscented(SigmaPointRule):
             raise ParameterError(f"unscented alpha must be positive, got {alpha}")
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
 
-    def unit_points(self, n: int) -> tuple[Array, Array, Array]:
+    def indefinite_possible(self, n: int) -> bool:
+        """Whether a weight is negative for dimension n (then the output may be indefinite)."""
+        _, wm, wc = self.unit_points(n)
+        return bool(wm[0] < 0 or wc[0] < 0)
+
+    def _make_points(self, n: int) -> tuple[Array, Array, Array]:
         lam = self.alpha**2 * (n + self.kappa) - n
         if n + lam <= 0:
             raise ParameterError(f"unscented scaling gives n + λ = {n + lam} ≤ 0 for n = {n}")

@@ -1,0 +1,6 @@
+"""Test configuration: single-threaded BLAS (as the CLI sets it) before numpy is imported."""
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
