@@ -26,6 +26,7 @@ class PlaneFeature:
         n_points: number of points in the segment.
         rms: root-mean-square point-to-plane residual (m).
         point_indices: indices of the segment's points in the scan (for inspection figures).
+        area: area of the convex hull in the plane (m²); NaN when not computed.
     """
 
     normal: NDArray[np.float64]
@@ -37,6 +38,7 @@ class PlaneFeature:
     n_points: int
     rms: float
     point_indices: NDArray[np.int64] | None = field(default=None, repr=False)
+    area: float = float("nan")
 
     @property
     def vector(self) -> NDArray[np.float64]:

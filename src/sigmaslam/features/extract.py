@@ -1,0 +1,499 @@
+"""Plane extraction from one scan: planar segments (walls, ground, façades) in, clutter out.
+
+The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectorized over points):
+
+1. **neighbourhoods**: a ``w × w`` grid window when the scan is organized (scanner order), else the
+   K nearest points (kd-tree);
+2. **local planes**: batched PCA of every neighbourhood gives a local normal and residual rms; the
+   noise scale σ̂ is :attr:`PlaneParams.point_noise` or a low quantile of the local rms;
+3. **region growing** as connected components of the graph whose edges join neighbouring planar
+   points with nearly parallel normals that lie on each other's local plane;
+4. **splitting**: a segment whose plane fit is too thick (smoothly bent ground, two planes joined
+   through a shallow edge) is cut into planes by a deterministic hypothesise-and-verify search over
+   its own local planes (RANSAC-like, refined by least squares, kept connected);
+5. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
+6. **growing**: unassigned points next to a segment and on its plane join it;
+7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`),
+   rejecting small, thick or thin-and-elongated segments (poles, trunks, scan-line streaks);
+8. **features**: normal oriented toward the sensor (d > 0), centroid, scatter, convex hull on the
+   plane, rms and the ``(n, d)`` covariance (DESIGN.md §4) as :class:`PlaneFeature`.
+
+The paper (§4.2) uses the extraction of its reference [10]; this module is sigmaslam's own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from ..datasets.scan import Scan
+from ..errors import ParameterError
+from .fit import (
+    PlaneFit,
+    fit_plane,
+    fit_planes_labelled,
+    normal_noise_variance,
+    orient_toward_origin,
+    plane_covariance,
+)
+from .neighbourhoods import (
+    LocalPlanes,
+    grid_edges,
+    grid_index,
+    grid_local_planes,
+    grid_neighbourhoods,
+    knn_neighbourhoods,
+    local_planes,
+)
+from .plane import PlaneFeature
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class PlaneParams:
+    """Settings of the plane extractor (lengths in metres, angles in degrees).
+
+    Distances that depend on the sensor's noise are multiples of the noise scale σ̂ (point scatter
+    along a surface normal), which may grow with range: ``σ̂(r) = point_noise + noise_per_metre · r``
+    when ``point_noise`` is given, else estimated per scan in ``noise_bands`` range bands (equal
+    point counts) as the ``noise_quantile`` of the local residual rms (most points of a built scene
+    lie on planes), made non-decreasing with range and interpolated.
+
+    Attributes:
+        window: organized scans: side of the grid window for local normals (odd).
+        k_neighbours: unorganized clouds: neighbours per point for local normals.
+        max_neighbour_distance: unorganized clouds: farthest neighbour considered.
+        point_noise: σ̂ at zero range in metres, or None to estimate σ̂(r) from the scan.
+        noise_per_metre: growth of σ̂ with range when ``point_noise`` is given.
+        noise_quantile: quantile of the local rms used as σ̂ when ``point_noise`` is None ...
+        noise_bands: ... in this many range bands.
+        min_noise: lower bound on the estimated σ̂.
+        local_rms_factor: a point is planar when its local rms ≤ factor · σ̂ ...
+        min_local_spread: ... and its neighbourhood is not a line: λ1/λ2 ≥ this.
+        edge_angle: neighbouring planar points are joined when their normals differ by less ...
+        edge_distance_factor: ... and each lies within factor · σ̂ of the other's local plane.
+        max_rms_factor: a segment is one plane when its fit rms ≤ factor · σ̂ (else it is split).
+        inlier_factor: splitting and growing: a point is on a plane within factor · σ̂.
+        max_planes_per_segment: splitting stops after this many planes per segment.
+        merge_angle: segments merge when their normals differ by less than this ...
+        merge_offset: ... each centroid lies within this distance of the other's plane ...
+        merge_gap: ... and their points come within this distance of each other.
+        grow_iterations: rounds of attaching unassigned neighbouring points to segments.
+        min_points: smallest segment kept.
+        min_area: smallest convex-hull area kept (m²).
+        min_width: smallest in-plane width kept, ``sqrt(12 λ1 / N)`` (m): rejects poles and streaks.
+        range_noise: the laser's range noise σ_r for the (n, d) covariance, or None to use the fit
+            residuals (σ² = λ0/(N − 3)).
+    """
+
+    window: int = 5
+    k_neighbours: int = 16
+    max_neighbour_distance: float = 1.5
+    point_noise: float | None = None
+    noise_per_metre: float = 0.0
+    noise_quantile: float = 0.25
+    noise_bands: int = 8
+    min_noise: float = 0.005
+    local_rms_factor: float = 2.0
+    min_local_spread: float = 0.02
+    edge_angle: float = 12.0
+    edge_distance_factor: float = 3.0
+    max_rms_factor: float = 1.6
+    inlier_factor: float = 3.0
+    max_planes_per_segment: int = 8
+    merge_angle: float = 6.0
+    merge_offset: float = 0.15
+    merge_gap: float = 1.0
+    grow_iterations: int = 2
+    min_points: int = 40
+    min_area: float = 1.0
+    min_width: float = 0.3
+    range_noise: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.window < 3 or self.window % 2 == 0:
+            raise ParameterError(f"PlaneParams.window must be an odd integer >= 3, got {self.window}")
+        if self.k_neighbours < 4:
+            raise ParameterError(f"PlaneParams.k_neighbours must be >= 4, got {self.k_neighbours}")
+        if self.min_points < 3:
+            raise ParameterError(f"PlaneParams.min_points must be >= 3, got {self.min_points}")
+        for name in ("max_neighbour_distance", "edge_angle", "edge_distance_factor", "max_rms_factor",
+                     "inlier_factor", "merge_angle", "merge_offset", "local_rms_factor",
+                     "min_noise"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ParameterError(f"PlaneParams.{name} must be a positive number, got {v}")
+        if self.noise_bands < 1 or self.noise_per_metre < 0:
+            raise ParameterError("PlaneParams.noise_bands must be >= 1 and noise_per_metre >= 0")
+        if self.point_noise is not None and not self.point_noise > 0:
+            raise ParameterError(f"PlaneParams.point_noise must be positive or None, got {self.point_noise}")
+        if not 0.0 < self.noise_quantile < 1.0:
+            raise ParameterError(f"PlaneParams.noise_quantile must be in (0, 1), got {self.noise_quantile}")
+
+    def to_dict(self) -> dict:
+        """The parameters as a plain dict (for result files)."""
+        return asdict(self)
+
+
+# --- step 1-2: neighbourhoods, local planes, noise scale ------------------------------------------
+
+def noise_scale(points: Array, local: LocalPlanes, params: PlaneParams, full: int) -> Array:
+    """σ̂ of every point ``(N,)``: from the parameters, or estimated per range band.
+
+    Estimated: points with at least half a full neighbourhood are sorted by range and cut into
+    ``noise_bands`` bands of equal count; each band's σ̂ is the ``noise_quantile`` of their local
+    rms divided by ``sqrt((K − 3)/K)`` (the local rms of K points on a plane with noise σ is about
+    ``σ sqrt((K − 3)/K)``); band values are made non-decreasing with range, interpolated at each
+    point's range and bounded below by ``min_noise``.
+    """
+    r = np.linalg.norm(points, axis=1)
+    if params.point_noise is not None:
+        return params.point_noise + params.noise_per_metre * r
+    ok = np.flatnonzero(local.count >= max(4, full // 2))
+    if len(ok) < params.noise_bands:
+        return np.full(len(points), float(params.min_noise))
+    k = float(np.median(local.count[ok]))
+    scale = 1.0 / np.sqrt(max(k - 3.0, 1.0) / k)
+    ok = ok[np.argsort(r[ok], kind="stable")]
+    bands = np.array_split(ok, params.noise_bands)
+    centre = np.array([np.median(r[b]) for b in bands])
+    level = np.array([np.quantile(local.rms[b], params.noise_quantile) for b in bands]) * scale
+    level = np.maximum.accumulate(np.maximum(level, params.min_noise))
+    return np.interp(r, centre, level)
+
+
+def segment_noise(sigma: Array, labels: IntArray, n_labels: int) -> Array:
+    """σ̂ of each segment: the root-mean-square of its points' σ̂."""
+    pos = labels >= 0
+    count = np.maximum(np.bincount(labels[pos], minlength=n_labels), 1)
+    return np.sqrt(np.bincount(labels[pos], sigma[pos] ** 2, minlength=n_labels) / count)
+
+
+def planar_points(local: LocalPlanes, sigma: Array, params: PlaneParams) -> NDArray[np.bool_]:
+    """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ̂) and not a line."""
+    w = local.eigenvalues
+    spread = w[:, 1] >= params.min_local_spread * np.maximum(w[:, 2], 1e-300)
+    return (local.count >= 4) & (local.rms <= params.local_rms_factor * sigma) & spread
+
+
+# --- step 3: region growing -----------------------------------------------------------------------
+
+def coplanar_edges(
+    points: Array, local: LocalPlanes, planar: NDArray[np.bool_], i: IntArray, j: IntArray,
+    sigma: Array, params: PlaneParams,
+) -> tuple[IntArray, IntArray]:
+    """The candidate pairs ``(i, j)`` that join two planar points of one smooth planar surface."""
+    ok = planar[i] & planar[j]
+    i, j = i[ok], j[ok]
+    cos_min = np.cos(np.radians(params.edge_angle))
+    ni, nj = local.normal[i], local.normal[j]
+    par = np.abs(np.einsum("ki,ki->k", ni, nj)) >= cos_min
+    tol = params.edge_distance_factor * np.maximum(sigma[i], sigma[j])
+    dij = np.abs(np.einsum("ki,ki->k", ni, points[j] - local.mean[i]))
+    dji = np.abs(np.einsum("ki,ki->k", nj, points[i] - local.mean[j]))
+    keep = par & (dij <= tol) & (dji <= tol)
+    return i[keep], j[keep]
+
+
+def adjacency(n_points: int, i: IntArray, j: IntArray) -> csr_matrix:
+    """Symmetric sparse adjacency matrix of the edges ``(i, j)``."""
+    data = np.ones(len(i), dtype=np.int8)
+    a = coo_matrix((data, (i, j)), shape=(n_points, n_points)).tocsr()
+    return (a + a.T).tocsr()
+
+
+def grow_regions(graph: csr_matrix, min_points: int) -> IntArray:
+    """Labels ``0..M−1`` of the connected components with at least ``min_points`` points, else −1."""
+    _, comp = connected_components(graph, directed=False)
+    sizes = np.bincount(comp)
+    big = np.flatnonzero(sizes >= min_points)
+    remap = np.full(len(sizes), -1, dtype=np.int64)
+    remap[big[np.argsort(-sizes[big], kind="stable")]] = np.arange(len(big))
+    return remap[comp]
+
+
+# --- step 4: splitting thick segments -------------------------------------------------------------
+
+def _largest_component(graph: csr_matrix, members: IntArray) -> IntArray:
+    """The members forming the largest connected piece of ``graph`` restricted to ``members``."""
+    sub = graph[members][:, members]
+    _, comp = connected_components(sub, directed=False)
+    return members[comp == np.argmax(np.bincount(comp))]
+
+
+def split_segment(
+    points: Array, local: LocalPlanes, graph: csr_matrix, members: IntArray, sigma: Array,
+    params: PlaneParams, n_hypotheses: int = 48,
+) -> list[IntArray]:
+    """Cut one segment into planes: hypothesise-and-verify over its own local planes.
+
+    Repeatedly: score ``n_hypotheses`` local planes (evenly spread over the remaining points) by
+    their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ̂``), refine the best by two least-squares
+    refits on its inliers, keep the largest connected piece of the inliers as a plane, remove it.
+    Deterministic: no random sampling.
+    """
+    remaining = members
+    planes: list[IntArray] = []
+    while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
+        p = points[remaining]
+        tol = params.inlier_factor * sigma[remaining]
+        seeds = remaining[np.linspace(0, len(remaining) - 1, min(n_hypotheses, len(remaining))).astype(int)]
+        hn = local.normal[seeds]
+        hd = -np.einsum("mi,mi->m", hn, local.mean[seeds])
+        inliers = np.abs(p @ hn.T + hd) <= tol[:, None]
+        best = int(np.argmax(inliers.sum(axis=0)))
+        inl = inliers[:, best]
+        for _ in range(2):
+            if inl.sum() < 3:
+                break
+            f = fit_plane(p[inl])
+            inl = np.abs(p @ f.normal[0] + f.d[0]) <= tol
+        if inl.sum() < params.min_points:
+            break
+        piece = _largest_component(graph, remaining[inl])
+        if len(piece) < params.min_points:
+            break
+        planes.append(piece)
+        remaining = np.setdiff1d(remaining, piece, assume_unique=True)
+    return planes
+
+
+def split_thick_segments(
+    points: Array, local: LocalPlanes, graph: csr_matrix, labels: IntArray, sigma: Array,
+    params: PlaneParams,
+) -> IntArray:
+    """Relabel so that every segment fits one plane within ``max_rms_factor · σ̂``."""
+    n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    if n_labels == 0:
+        return labels
+    fits = fit_planes_labelled(points, labels, n_labels)
+    thick = np.flatnonzero(fits.rms > params.max_rms_factor * segment_noise(sigma, labels, n_labels))
+    if len(thick) == 0:
+        return labels
+    out = labels.copy()
+    next_label = n_labels
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
+    for s in thick:
+        members = order[starts[s]:starts[s + 1]]
+        out[members] = -1
+        for piece in split_segment(points, local, graph, members, sigma, params):
+            out[piece] = next_label
+            next_label += 1
+    return compact_labels(out)
+
+
+def compact_labels(labels: IntArray) -> IntArray:
+    """Renumber labels ``≥ 0`` to ``0..M−1`` by decreasing size; negatives stay −1."""
+    pos = labels >= 0
+    if not np.any(pos):
+        return np.full_like(labels, -1)
+    sizes = np.bincount(labels[pos])
+    used = np.flatnonzero(sizes)
+    remap = np.full(len(sizes), -1, dtype=np.int64)
+    remap[used[np.argsort(-sizes[used], kind="stable")]] = np.arange(len(used))
+    out = np.full_like(labels, -1)
+    out[pos] = remap[labels[pos]]
+    return out
+
+
+# --- step 5: merging ------------------------------------------------------------------------------
+
+def merge_coplanar_segments(points: Array, labels: IntArray, sigma: Array, params: PlaneParams) -> IntArray:
+    """Merge segments of one plane that touch: nearly parallel and coplanar, within ``merge_gap``.
+
+    Candidate pairs (normals within ``merge_angle``, centroids within ``merge_offset`` of the other
+    plane) are tested closest-in-angle first; a merge is kept only when the union still fits one
+    plane (rms ≤ ``max_rms_factor`` times the union's σ̂), which is the decisive test.
+    """
+    n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    if n_labels < 2:
+        return labels
+    fits = fit_planes_labelled(points, labels, n_labels)
+    cosang = np.abs(fits.normal @ fits.normal.T)
+    off = np.abs(fits.centroid @ fits.normal.T + fits.d[None, :])  # off[a, b]: centroid a to plane b
+    tol = params.merge_offset
+    cand = (cosang >= np.cos(np.radians(params.merge_angle))) & (off <= tol) & (off.T <= tol)
+    a_idx, b_idx = np.nonzero(np.triu(cand, 1))
+    if len(a_idx) == 0:
+        return labels
+    order = np.argsort(-cosang[a_idx, b_idx], kind="stable")
+    members = {s: np.flatnonzero(labels == s) for s in np.unique(np.concatenate([a_idx, b_idx]))}
+    trees: dict[int, cKDTree] = {}
+    parent = np.arange(n_labels)
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    groups = {s: members[s] for s in members}
+    for a, b in zip(a_idx[order], b_idx[order]):
+        ra, rb = root(int(a)), root(int(b))
+        if ra == rb:
+            continue
+        if int(a) not in trees:
+            trees[int(a)] = cKDTree(points[members[int(a)]])
+        dist, _ = trees[int(a)].query(points[members[int(b)]], k=1, distance_upper_bound=params.merge_gap)
+        if not np.any(np.isfinite(dist)):
+            continue
+        union = np.concatenate([groups[ra], groups[rb]])
+        if fit_plane(points[union]).rms[0] > params.max_rms_factor * np.sqrt(np.mean(sigma[union] ** 2)):
+            continue
+        parent[rb] = ra
+        groups[ra] = union
+        del groups[rb]
+    roots = np.array([root(s) for s in range(n_labels)])
+    out = labels.copy()
+    pos = out >= 0
+    out[pos] = roots[out[pos]]
+    return compact_labels(out)
+
+
+# --- step 6: growing ------------------------------------------------------------------------------
+
+def attach_neighbours(
+    points: Array, neighbours: IntArray, labels: IntArray, sigma: Array, params: PlaneParams,
+) -> IntArray:
+    """Give unassigned points a neighbouring segment's label when they lie on its plane."""
+    out = labels.copy()
+    for _ in range(params.grow_iterations):
+        n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
+        if n_labels == 0:
+            break
+        free = np.flatnonzero(out < 0)
+        if len(free) == 0:
+            break
+        nl = np.where(neighbours[free] >= 0, out[np.maximum(neighbours[free], 0)], -1)
+        has = nl >= 0
+        any_lab = has.any(axis=1)
+        free, nl, has = free[any_lab], nl[any_lab], has[any_lab]
+        cand = nl[np.arange(len(free)), np.argmax(has, axis=1)]
+        fits = fit_planes_labelled(points, out, n_labels)
+        r = np.abs(np.einsum("ki,ki->k", fits.normal[cand], points[free]) + fits.d[cand])
+        ok = r <= params.inlier_factor * sigma[free]
+        if not np.any(ok):
+            break
+        out[free[ok]] = cand[ok]
+    return out
+
+
+# --- step 7-8: fitting, rejection, features -------------------------------------------------------
+
+def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
+    """Convex hull of a segment in plane coordinates, lifted back onto the plane; and its area."""
+    e1, e2 = fit.eigenvectors[m, :, 2], fit.eigenvectors[m, :, 1]
+    c = fit.centroid[m]
+    uv = np.stack([(points - c) @ e1, (points - c) @ e2], axis=1)
+    try:
+        hull = ConvexHull(uv)
+    except (QhullError, ValueError):
+        return np.empty((0, 3)), 0.0
+    v = uv[hull.vertices]
+    return c + v[:, :1] * e1 + v[:, 1:] * e2, float(hull.volume)
+
+
+def segment_features(
+    points: Array, labels: IntArray, sigma: Array, params: PlaneParams,
+) -> list[PlaneFeature]:
+    """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest."""
+    n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    if n_labels == 0:
+        return []
+    fits = orient_toward_origin(fit_planes_labelled(points, labels, n_labels))
+    n = np.maximum(fits.n_points, 1)
+    width = np.sqrt(12.0 * fits.eigenvalues[:, 1] / n)
+    ok = (
+        (fits.n_points >= params.min_points)
+        & (fits.rms <= params.max_rms_factor * segment_noise(sigma, labels, n_labels))
+        & (width >= params.min_width)
+    )
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
+    mean_cos2 = None
+    if params.range_noise is not None:
+        u = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
+        pos = labels >= 0
+        c2 = np.einsum("ki,ki->k", u[pos], fits.normal[labels[pos]]) ** 2
+        mean_cos2 = np.bincount(labels[pos], c2, minlength=n_labels) / n
+    cov = plane_covariance(fits, normal_noise_variance(fits, params.range_noise, mean_cos2))
+    features: list[PlaneFeature] = []
+    for m in np.flatnonzero(ok):
+        idx = order[starts[m]:starts[m + 1]]
+        hull, area = plane_hull(points[idx], fits, m)
+        if area < params.min_area:
+            continue
+        features.append(PlaneFeature(
+            normal=fits.normal[m].copy(), d=float(fits.d[m]), covariance=cov[m],
+            centroid=fits.centroid[m].copy(), scatter=fits.scatter[m] / n[m], hull=hull,
+            n_points=int(fits.n_points[m]), rms=float(fits.rms[m]), point_indices=idx.astype(np.int64),
+            area=area,
+        ))
+    return features
+
+
+# --- the extractor --------------------------------------------------------------------------------
+
+def extract_planes(
+    points: ArrayLike,
+    grid_shape: tuple[int, int] | None = None,
+    valid: ArrayLike | None = None,
+    params: PlaneParams | None = None,
+) -> list[PlaneFeature]:
+    """Planar segments of a point cloud in the sensor frame (sensor at the origin), largest first.
+
+    ``grid_shape`` (and ``valid``, the mask of grid cells that hold a point, as in
+    :class:`~sigmaslam.datasets.scan.Scan`) switch to the organized path; otherwise neighbourhoods
+    come from a kd-tree.
+    """
+    params = params or PlaneParams()
+    p = np.ascontiguousarray(np.asarray(points, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ParameterError(f"extract_planes needs (N, 3) points, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ParameterError("extract_planes: points contain NaN or infinity; drop them first")
+    if len(p) < params.min_points:
+        return []
+    if grid_shape is not None:
+        index = grid_index(len(p), tuple(grid_shape), None if valid is None else np.asarray(valid))
+        neighbours = grid_neighbourhoods(index, 3)
+        local = grid_local_planes(p, index, params.window)                 # step 2
+        ei, ej = grid_edges(index)
+        full = params.window**2
+    else:
+        neighbours = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
+        k_edge = min(neighbours.shape[1], 9)
+        ei = np.repeat(np.arange(len(p)), k_edge - 1)
+        ej = neighbours[:, 1:k_edge].reshape(-1)
+        keep = ej >= 0
+        ei, ej = ei[keep], ej[keep]
+        full = params.k_neighbours
+        local = local_planes(p, neighbours)                                 # step 2
+    sigma = noise_scale(p, local, params, full)
+    planar = planar_points(local, sigma, params)
+    i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)          # step 3
+    graph = adjacency(len(p), i, j)
+    labels = grow_regions(graph, params.min_points)
+    labels = split_thick_segments(p, local, graph, labels, sigma, params)   # step 4
+    labels = merge_coplanar_segments(p, labels, sigma, params)              # step 5
+    labels = attach_neighbours(p, neighbours, labels, sigma, params)        # step 6
+    return segment_features(p, labels, sigma, params)                       # steps 7-8
+
+
+class PlaneExtractor:
+    """``PlaneExtractor(params).extract(scan)``: the planes of one :class:`Scan` (sensor frame)."""
+
+    def __init__(self, params: PlaneParams | None = None):
+        self.params = params or PlaneParams()
+
+    def extract(self, scan: Scan) -> list[PlaneFeature]:
+        """Planar segments of ``scan``, using its organized grid when it has one."""
+        return extract_planes(scan.points, scan.grid_shape, scan.valid, self.params)

@@ -1,0 +1,190 @@
+"""Least-squares plane fit of a point set and the measurement covariance of its ``(n, d)``.
+
+For points ``p_1..p_N`` with centroid ``c`` and scatter ``S = Σ (p_i − c)(p_i − c)ᵀ`` with eigenpairs
+``λ0 ≤ λ1 ≤ λ2``, ``e0, e1, e2``, the total-least-squares plane ``nᵀx + d = 0`` is ``n = e0``,
+``d = −nᵀc``, with residual sum of squares ``λ0`` (DESIGN.md §4). For point noise of variance ``σ²``
+along the normal, to first order
+
+    Cov(n)    = σ² (e1 e1ᵀ / λ1 + e2 e2ᵀ / λ2)      (rank 2, tangent to the unit sphere)
+    Cov(n, d) = −Cov(n) c                         (d = −nᵀc, so the sign of the cross term flips)
+    Var(d)    = σ²/N + cᵀ Cov(n) c
+
+which is the measurement noise of the paper's plane observation ``z = [n, d]`` (eq 31). The 4×4
+matrix has rank 3; downstream code must use a tangent parameterization or a robust square root.
+
+Every function here works on a batch: :func:`fit_planes_labelled` fits all segments of a labelled
+cloud at once from per-label sums (``np.bincount``), without a Python loop over segments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import ParameterError
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class PlaneFit:
+    """Least-squares planes, batched over a leading axis of length M (M = 1 for a single fit).
+
+    Attributes:
+        normal: ``(M, 3)`` unit normals n = e0 (sign as fitted; see :func:`orient_toward_origin`).
+        d: ``(M,)`` offsets with ``nᵀx + d = 0``, ``d = −nᵀc``.
+        centroid: ``(M, 3)`` centroids c.
+        scatter: ``(M, 3, 3)`` scatter matrices S = Σ (p − c)(p − c)ᵀ (sums, not means).
+        eigenvalues: ``(M, 3)`` λ0 ≤ λ1 ≤ λ2 of S.
+        eigenvectors: ``(M, 3, 3)`` columns e0, e1, e2 of S.
+        n_points: ``(M,)`` point counts N.
+        rms: ``(M,)`` root-mean-square point-to-plane residual ``sqrt(λ0 / N)``.
+    """
+
+    normal: Array
+    d: Array
+    centroid: Array
+    scatter: Array
+    eigenvalues: Array
+    eigenvectors: Array
+    n_points: NDArray[np.int64]
+    rms: Array
+
+    def __len__(self) -> int:
+        return int(self.d.shape[0])
+
+    def residual_variance(self) -> Array:
+        """Unbiased point-to-plane noise estimate ``σ̂² = λ0 / (N − 3)`` per plane."""
+        return self.eigenvalues[:, 0] / np.maximum(self.n_points - 3, 1)
+
+    def take(self, index: ArrayLike) -> PlaneFit:
+        """The sub-batch of planes selected by ``index`` (indices or a boolean mask)."""
+        index = np.asarray(index)
+        return PlaneFit(
+            self.normal[index], self.d[index], self.centroid[index], self.scatter[index],
+            self.eigenvalues[index], self.eigenvectors[index], self.n_points[index], self.rms[index],
+        )
+
+
+def _from_moments(count: Array, total: Array, second: Array) -> PlaneFit:
+    """Planes from per-segment moments: ``count`` N, ``total`` Σp ``(M, 3)``, ``second`` Σ(p−o)(p−o)ᵀ.
+
+    ``second`` may be taken about any origin ``o`` per segment as long as ``total`` is too; the
+    scatter is ``S = second − total totalᵀ / N`` (both relative to ``o``), the centred form.
+    """
+    n = np.maximum(count, 1.0)
+    mean = total / n[:, None]
+    S = second - np.einsum("mi,mj->mij", total, mean)
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    w, V = np.linalg.eigh(S)
+    w = np.maximum(w, 0.0)
+    normal = V[:, :, 0]
+    return PlaneFit(
+        normal=normal, d=np.zeros(len(n)), centroid=mean, scatter=S, eigenvalues=w, eigenvectors=V,
+        n_points=count.astype(np.int64), rms=np.sqrt(w[:, 0] / n),
+    )
+
+
+def fit_plane(points: ArrayLike) -> PlaneFit:
+    """Total-least-squares plane of one point set ``(N, 3)``, N ≥ 3 (a batch of length 1)."""
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
+        raise ParameterError(f"fit_plane needs an (N, 3) array with N >= 3, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ParameterError("fit_plane: points contain NaN or infinity")
+    c = p.mean(axis=0)
+    q = p - c
+    fit = _from_moments(np.array([float(len(p))]), np.zeros((1, 3)), (q.T @ q)[None])
+    fit.centroid = c[None]
+    fit.d = -np.einsum("mi,mi->m", fit.normal, fit.centroid)
+    return fit
+
+
+def fit_planes_labelled(points: ArrayLike, labels: ArrayLike, n_labels: int) -> PlaneFit:
+    """Fit one plane per label ``0..n_labels−1`` of a labelled cloud, all at once.
+
+    ``labels`` is ``(N,)`` with values in ``[0, n_labels)``, or negative for points that belong to no
+    segment. Moments are accumulated about each segment's first point (so large coordinates do not
+    cancel), then centred as in :func:`_from_moments`.
+    """
+    p = np.asarray(points, dtype=float)
+    lab = np.asarray(labels, dtype=np.int64)
+    keep = lab >= 0
+    p, lab = p[keep], lab[keep]
+    count = np.bincount(lab, minlength=n_labels).astype(float)
+    origin = np.zeros((n_labels, 3))
+    first = np.full(n_labels, -1, dtype=np.int64)
+    order = np.arange(len(lab))[::-1]
+    first[lab[order]] = order  # the last write wins: the first index of each label
+    has = first >= 0
+    origin[has] = p[first[has]]
+    q = p - origin[lab]
+    total = np.stack([np.bincount(lab, q[:, i], minlength=n_labels) for i in range(3)], axis=1)
+    second = np.empty((n_labels, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            second[:, i, j] = second[:, j, i] = np.bincount(lab, q[:, i] * q[:, j], minlength=n_labels)
+    fit = _from_moments(count, total, second)
+    fit.centroid = fit.centroid + origin
+    fit.d = -np.einsum("mi,mi->m", fit.normal, fit.centroid)
+    return fit
+
+
+def orient_toward_origin(fit: PlaneFit) -> PlaneFit:
+    """Flip normals so that ``d ≥ 0``: the normal points toward the sensor at the origin.
+
+    With ``nᵀx + d = 0`` the origin's signed distance is ``d``, so ``d > 0`` means the origin lies on
+    the side n points to. The covariance of ``(n, d)`` is unchanged by the joint flip.
+    """
+    s = np.where(fit.d < 0.0, -1.0, 1.0)
+    fit.normal = fit.normal * s[:, None]
+    fit.d = fit.d * s
+    fit.eigenvectors = fit.eigenvectors.copy()
+    fit.eigenvectors[:, :, 0] *= s[:, None]
+    return fit
+
+
+def normal_noise_variance(
+    fit: PlaneFit, range_noise: float | None = None, mean_cos2: ArrayLike | None = None
+) -> Array:
+    """Point noise variance σ² along each normal.
+
+    Without ``range_noise``: the residuals' ``σ̂² = λ0 / (N − 3)``. With a laser's range noise
+    ``σ_r`` (along each beam): ``σ² = σ_r² · mean_i (nᵀu_i)²`` where ``u_i`` is the beam direction of
+    point i, given as ``mean_cos2`` (``(M,)``; 1 when omitted, i.e. beams along the normal).
+    """
+    if range_noise is None:
+        return fit.residual_variance()
+    if not np.isfinite(range_noise) or range_noise <= 0.0:
+        raise ParameterError(f"range_noise must be a positive number of metres, got {range_noise}")
+    c2 = np.ones(len(fit)) if mean_cos2 is None else np.asarray(mean_cos2, dtype=float)
+    return range_noise**2 * c2
+
+
+def plane_covariance(fit: PlaneFit, sigma2: ArrayLike) -> Array:
+    """The ``(M, 4, 4)`` covariance of ``[n, d]`` of each fitted plane (DESIGN.md §4).
+
+    ``Cov(n) = σ²(e1e1ᵀ/λ1 + e2e2ᵀ/λ2)``, ``Cov(n, d) = −Cov(n)c``, ``Var(d) = σ²/N + cᵀCov(n)c``.
+    Degenerate (collinear) fits with λ1 = 0 get an infinite variance on that direction replaced by
+    a huge finite one (1e12), so the matrix stays finite.
+    """
+    s2 = np.broadcast_to(np.asarray(sigma2, dtype=float), (len(fit),))
+    V, w = fit.eigenvectors, fit.eigenvalues
+    inv1 = np.where(w[:, 1] > 0, 1.0 / np.where(w[:, 1] > 0, w[:, 1], 1.0), 1e12)
+    inv2 = np.where(w[:, 2] > 0, 1.0 / np.where(w[:, 2] > 0, w[:, 2], 1.0), 1e12)
+    e1, e2 = V[:, :, 1], V[:, :, 2]
+    cov_n = s2[:, None, None] * (
+        inv1[:, None, None] * np.einsum("mi,mj->mij", e1, e1)
+        + inv2[:, None, None] * np.einsum("mi,mj->mij", e2, e2)
+    )
+    c = fit.centroid
+    cross = -np.einsum("mij,mj->mi", cov_n, c)
+    var_d = s2 / np.maximum(fit.n_points, 1) + np.einsum("mi,mij,mj->m", c, cov_n, c)
+    out = np.zeros((len(fit), 4, 4))
+    out[:, :3, :3] = cov_n
+    out[:, :3, 3] = cross
+    out[:, 3, :3] = cross
+    out[:, 3, 3] = var_d
+    return out

@@ -1,0 +1,201 @@
+"""Point neighbourhoods as fixed-width index arrays, and the local plane of each neighbourhood.
+
+A neighbourhood table is an ``(N, K)`` integer array whose row i lists neighbours of point i (−1 pads
+missing ones). Two sources:
+
+* :func:`grid_neighbourhoods`: organized scans (scanner order, a ``rows × cols`` grid): the points of
+  a ``w × w`` window around each grid cell, invalid cells skipped. No search at all.
+* :func:`knn_neighbourhoods`: any cloud: the K nearest points (``scipy.spatial.cKDTree``) within a
+  maximum distance.
+
+:func:`local_planes` fits a plane to every neighbourhood at once (batched 3×3 PCA): the local normal
+``n_i = e0`` of ``S_i = Σ_j (p_j − m_i)(p_j − m_i)ᵀ``, the local mean ``m_i`` and the local residual rms
+``sqrt(λ0 / K_i)``. :func:`grid_local_planes` computes the same for ``w × w`` grid windows from
+box-filtered moments (O(N), no gather). Both use :func:`sym3_eigen`, a closed-form eigen-solver for
+symmetric 3×3 matrices that is several times faster than a batched ``numpy.linalg.eigh``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def grid_index(n_points: int, grid_shape: tuple[int, int], valid: NDArray[np.bool_] | None) -> IntArray:
+    """``(rows, cols)`` array of point indices of an organized scan (−1 where a cell has no point)."""
+    rows, cols = grid_shape
+    if valid is None:
+        if n_points != rows * cols:
+            raise ValueError(f"{n_points} points do not fill a {rows}x{cols} grid and no valid mask given")
+        return np.arange(n_points, dtype=np.int64).reshape(rows, cols)
+    valid = np.asarray(valid, dtype=bool).reshape(-1)
+    if valid.size != rows * cols or int(valid.sum()) != n_points:
+        raise ValueError(
+            f"valid mask ({valid.size} cells, {int(valid.sum())} set) does not match "
+            f"grid {rows}x{cols} and {n_points} points"
+        )
+    idx = np.full(rows * cols, -1, dtype=np.int64)
+    idx[valid] = np.arange(n_points, dtype=np.int64)
+    return idx.reshape(rows, cols)
+
+
+def grid_neighbourhoods(index: IntArray, window: int) -> IntArray:
+    """``(N, window²)`` neighbour table from a grid of point indices (window odd, centre included)."""
+    r = window // 2
+    rows, cols = index.shape
+    padded = np.full((rows + 2 * r, cols + 2 * r), -1, dtype=np.int64)
+    padded[r:r + rows, r:r + cols] = index
+    cells = np.flatnonzero(index.reshape(-1) >= 0)
+    ri, ci = np.divmod(cells, cols)
+    order = np.argsort(index.reshape(-1)[cells])
+    ri, ci = ri[order], ci[order]
+    offs = np.arange(-r, r + 1)
+    dr, dc = np.meshgrid(offs, offs, indexing="ij")
+    return padded[ri[:, None] + r + dr.reshape(1, -1), ci[:, None] + r + dc.reshape(1, -1)]
+
+
+def grid_edges(index: IntArray) -> tuple[IntArray, IntArray]:
+    """Pairs ``(i, j)`` of grid-adjacent points (right, down and both diagonals), both valid."""
+    pairs = []
+    for a, b in (
+        (index[:, :-1], index[:, 1:]),
+        (index[:-1, :], index[1:, :]),
+        (index[:-1, :-1], index[1:, 1:]),
+        (index[:-1, 1:], index[1:, :-1]),
+    ):
+        a, b = a.reshape(-1), b.reshape(-1)
+        ok = (a >= 0) & (b >= 0)
+        pairs.append((a[ok], b[ok]))
+    return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
+
+
+def knn_neighbourhoods(points: Array, k: int, max_distance: float, workers: int = -1) -> IntArray:
+    """``(N, k)`` table of the k nearest points (self included) within ``max_distance``, −1 padded."""
+    tree = cKDTree(points)
+    k = min(k, len(points))
+    dist, idx = tree.query(points, k=k, distance_upper_bound=max_distance, workers=workers)
+    idx = np.asarray(idx, dtype=np.int64).reshape(len(points), k)
+    idx[~np.isfinite(np.asarray(dist).reshape(len(points), k))] = -1
+    return idx
+
+
+@dataclass
+class LocalPlanes:
+    """The plane of each point's neighbourhood.
+
+    Attributes:
+        normal: ``(N, 3)`` unit local normals (sign arbitrary).
+        mean: ``(N, 3)`` neighbourhood means m_i.
+        rms: ``(N,)`` local residual rms ``sqrt(λ0 / K_i)``.
+        eigenvalues: ``(N, 3)`` λ0 ≤ λ1 ≤ λ2 of the local scatter.
+        count: ``(N,)`` neighbourhood sizes K_i.
+    """
+
+    normal: Array
+    mean: Array
+    rms: Array
+    eigenvalues: Array
+    count: IntArray
+
+
+def sym3_eigen(S: Array) -> tuple[Array, Array]:
+    """Eigenvalues ``(N, 3)`` ascending and the unit eigenvector ``(N, 3)`` of the smallest one.
+
+    Closed form for symmetric 3×3 matrices ``(N, 3, 3)``: the trigonometric solution of the
+    characteristic cubic (``λ = q + 2p cos(φ + 2πk/3)`` with ``q = tr S / 3``), then the eigenvector
+    of λ0 as the largest cross product of two rows of ``S − λ0 I``. Accurate to ~1e-12 relative to
+    ``λ2`` when λ0 is separated from λ1 (a plane); for isotropic S any unit vector is returned.
+    """
+    a00, a11, a22 = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
+    a01, a02, a12 = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+    q = (a00 + a11 + a22) / 3.0
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    ps = np.where(p > 0, p, 1.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02))
+    r = np.clip(det / (2.0 * ps**3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    l2 = q + 2.0 * p * np.cos(phi)
+    l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l1 = 3.0 * q - l0 - l2
+    M = S - l0[:, None, None] * np.eye(3)
+    c = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]), np.cross(M[:, 1], M[:, 2])], 1)
+    norms = np.einsum("nki,nki->nk", c, c)
+    best = np.argmax(norms, axis=1)
+    e0 = c[np.arange(len(S)), best]
+    nrm = np.sqrt(norms[np.arange(len(S)), best])
+    degenerate = nrm <= 1e-300
+    e0 = e0 / np.where(degenerate, 1.0, nrm)[:, None]
+    e0 = np.where(degenerate[:, None], np.array([0.0, 0.0, 1.0]), e0)
+    return np.stack([l0, l1, l2], axis=1), e0
+
+
+def _planes_from_moments(points: Array, count: Array, mean_rel: Array, S: Array) -> LocalPlanes:
+    w, e0 = sym3_eigen(S)
+    w = np.maximum(w, 0.0)
+    k = np.maximum(count, 1)
+    return LocalPlanes(
+        normal=e0, mean=points + mean_rel, rms=np.sqrt(w[:, 0] / k), eigenvalues=w,
+        count=np.asarray(count, dtype=np.int64),
+    )
+
+
+def local_planes(points: Array, neighbours: IntArray) -> LocalPlanes:
+    """Batched PCA of every neighbourhood (moments taken about the point itself, then centred)."""
+    mask = neighbours >= 0
+    q = points[np.where(mask, neighbours, 0)] - points[:, None, :]
+    q *= mask[:, :, None]
+    count = mask.sum(axis=1)
+    k = np.maximum(count, 1)[:, None]
+    total = q.sum(axis=1)
+    mean_rel = total / k
+    S = np.matmul(np.swapaxes(q, 1, 2), q) - np.einsum("ni,nj->nij", total, mean_rel)
+    return _planes_from_moments(points, count, mean_rel, S)
+
+
+def _box_sum(a: Array, r: int) -> Array:
+    """Sums of ``a`` (``(rows, cols, ...)``) over ``(2r+1) × (2r+1)`` windows, zero outside."""
+    for axis in (0, 1):
+        n = a.shape[axis]
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (r + 1, r)
+        c = np.cumsum(np.pad(a, pad), axis=axis)
+        a = np.take(c, np.arange(2 * r + 1, n + 2 * r + 1), axis=axis) - np.take(c, np.arange(n), axis=axis)
+    return a
+
+
+def grid_local_planes(points: Array, index: IntArray, window: int) -> LocalPlanes:
+    """:func:`local_planes` over ``window × window`` grid windows, from box-filtered moments.
+
+    Moments are taken about the scan's mean point (so sums stay small) and centred per window:
+    ``S = Σ qqᵀ − (Σq)(Σq)ᵀ / K``.
+    """
+    rows, cols = index.shape
+    valid = index >= 0
+    origin = points.mean(axis=0) if len(points) else np.zeros(3)
+    g = np.zeros((rows, cols, 10))
+    q = points - origin
+    flat = g.reshape(-1, 10)
+    vi = index.reshape(-1)[valid.reshape(-1)]
+    cells = np.flatnonzero(valid.reshape(-1))
+    qq = q[vi]
+    flat[cells, 0] = 1.0
+    flat[cells, 1:4] = qq
+    flat[cells, 4:10] = qq[:, [0, 0, 0, 1, 1, 2]] * qq[:, [0, 1, 2, 1, 2, 2]]
+    box = _box_sum(g, window // 2).reshape(-1, 10)[cells]
+    order = np.argsort(vi)
+    box = box[order]
+    count = box[:, 0]
+    k = np.maximum(count, 1.0)
+    total = box[:, 1:4]
+    mean = total / k[:, None]
+    sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
+    S = sec[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+    return _planes_from_moments(points, count, mean + origin - points, S)
