@@ -1,0 +1,131 @@
+"""End to end: SLAM on 2D logs through the pipeline API and the ``sigmaslam slam2d`` command."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from sigmaslam.cli.main import main
+from sigmaslam.datasets.log2d import Log2D, read_log2d, write_log2d
+from sigmaslam.datasets.trajectory import read_tum
+from sigmaslam.errors import ParameterError
+from sigmaslam.geometry import wrap_angle
+from sigmaslam.pipeline.slam2d import Slam2DSettings, evaluate_slam2d, run_slam2d
+
+EXAMPLE = resources.files("sigmaslam") / "data" / "example2d.log"
+
+
+@pytest.fixture(scope="module")
+def example() -> Log2D:
+    return read_log2d(EXAMPLE)
+
+
+def test_shipped_example_is_small_and_complete(example):
+    assert len(EXAMPLE.read_bytes()) < 300_000
+    assert example.odometry_kind == "vw" and example.all_ids_known and example.has_truth
+    assert len(example.landmarks) == 24
+    assert set(example.noise) == {"control", "observation", "initial"}
+
+
+@pytest.mark.parametrize("filter_name", ["ekf", "ukf", "ckf", "rspkf"])
+def test_every_filter_maps_the_example_with_known_ids(example, filter_name):
+    res = run_slam2d(example, Slam2DSettings(filter=filter_name, association="known", seed=1))
+    m = evaluate_slam2d(example, res)
+    assert sorted(res.landmark_ids, key=int) == sorted(example.landmarks, key=int)
+    assert m["ate_rmse"] < 0.4 and m["position_error"]["max"] < 0.8
+    assert m["heading_error"]["max"] < np.deg2rad(4.0)
+    assert m["map_error"]["mean"] < 0.4 and m["map_error"]["matched"] == "by id"
+    # a consistent filter: time-averaged NEES of the 3-dof pose near 3, most steps in the band
+    assert 1.0 < m["nees"]["time_average"] < 6.0
+    assert m["nees"]["fraction_inside"] > 0.6
+
+
+@pytest.mark.parametrize("association", ["nn", "jcbb"])
+def test_unknown_association_recovers_the_map(example, association):
+    stripped = Log2D(**{**example.__dict__, "observation_id": [None] * len(example.observation_id)})
+    res = run_slam2d(stripped, Slam2DSettings(filter="ekf"))  # association defaults to nn without ids
+    assert res.settings["association"] == "nn"
+    res = run_slam2d(stripped, Slam2DSettings(filter="ukf", association=association))
+    m = evaluate_slam2d(stripped, res)
+    assert len(res.landmark_ids) == 24  # no duplicates, none missed
+    assert m["map_error"]["max"] < 1.0 and m["ate_rmse"] < 0.4
+    assert sum(d["matched"] for d in res.associations) > 0.9 * stripped.observation_t.size - 24
+
+
+def test_odometry_only_log_follows_dead_reckoning():
+    # ODOM_DELTA and ODOM_STEER logs without observations: the mean is the composed odometry
+    n = 40
+    inc = np.tile([0.5, 0.0, 0.05], (n, 1))
+    pose = np.zeros(3)
+    truth = [pose.copy()]
+    for u in inc:
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        pose = pose + np.array([c * u[0] - s * u[1], s * u[0] + c * u[1], u[2]])
+        truth.append(pose.copy())
+    truth = np.array(truth)
+    log = Log2D(odometry_kind="delta", odometry_t=np.arange(1, n + 1, dtype=float), odometry_u=inc,
+                truth_t=np.arange(n + 1, dtype=float), truth_pose=truth,
+                noise={"control": (0.01, 0.01, 0.001), "observation": (0.1, 0.01)})
+    res = run_slam2d(log, Slam2DSettings(filter="ekf"))  # linearization: the mean is f(mean) exactly
+    np.testing.assert_allclose(res.poses[:, :2], truth[:, :2], atol=1e-9)
+    np.testing.assert_allclose(wrap_angle(res.poses[:, 2] - truth[:, 2]), 0.0, atol=1e-9)
+    # a sigma-point rule averages cos/sin over the heading spread: close, not equal
+    ckf = run_slam2d(log, Slam2DSettings(filter="ckf"))
+    np.testing.assert_allclose(ckf.poses[:, :2], truth[:, :2], atol=2e-2)
+    # covariance grows with travelled distance
+    assert res.covariances[-1, 0, 0] + res.covariances[-1, 1, 1] > 10 * (res.covariances[5, 0, 0])
+    steer = Log2D(odometry_kind="steer", odometry_t=np.array([0.0]), odometry_u=np.array([[2.0, 0.0]]),
+                  truth_t=np.array([0.0, 5.0]), truth_pose=np.array([[1.0, 2.0, 0.5], [0, 0, 0]]),
+                  noise={"control": (0.1, 0.01), "observation": (0.1, 0.01)})
+    res = run_slam2d(steer, Slam2DSettings(filter="ekf", max_dt=0.05))
+    expected = [1.0 + 10 * np.cos(0.5), 2.0 + 10 * np.sin(0.5), 0.5]  # 2 m/s straight for 5 s
+    np.testing.assert_allclose(res.poses[-1], expected, atol=1e-9)
+
+
+def test_settings_errors(example):
+    no_noise = Log2D(**{**example.__dict__, "noise": {}})
+    with pytest.raises(ParameterError, match="control noise"):
+        run_slam2d(no_noise, Slam2DSettings(filter="ekf"))
+    partial_ids = Log2D(**{**example.__dict__, "observation_id": [None, *example.observation_id[1:]]})
+    with pytest.raises(ParameterError, match="known association"):
+        run_slam2d(partial_ids, Slam2DSettings(filter="ekf", association="known"))
+    with pytest.raises(ParameterError, match="association"):
+        run_slam2d(example, Slam2DSettings(association="magic"))
+
+
+def test_cli_writes_trajectory_map_metrics_and_figures(tmp_path, capsys):
+    out = tmp_path / "run"
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text('filter = "ekf"\nobservation_noise = [0.2, 0.02]\n')
+    code = main(["slam2d", str(EXAMPLE), "--config", str(cfg), "--association", "jcbb", "--out", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "ekf on example2d.log" in text and "ATE" in text
+    t, poses = read_tum(out / "trajectory.tum")
+    assert poses.shape[0] == t.size == 848 and np.allclose(poses[:, 2, 3], 0.0)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ate_rmse"] < 0.5 and metrics["nees"]["dof"] == 3
+    assert len(metrics["per_step"]["position_error"]) == metrics["n_truth"]
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["filter"] == "ekf" and settings["association"] == "jcbb"
+    assert settings["observation_noise"] == [0.2, 0.02]  # config value, not the log's NOISE
+    lm = json.loads((out / "map.json").read_text())["landmarks"]
+    assert len(lm) == 24 and np.shape(lm[0]["covariance"]) == (2, 2)
+    for name in ("map", "position_error", "heading_error", "nees"):
+        assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_reports_bad_log_line(tmp_path, capsys):
+    bad = tmp_path / "bad.log"
+    bad.write_text("NOISE control 1 1\nODOM_VW 0 1\n")
+    assert main(["slam2d", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert f"{bad}:2:" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+    good = tmp_path / "g.log"
+    write_log2d(good, Log2D(odometry_kind="vw", odometry_t=np.array([0.0]),
+                            odometry_u=np.array([[1.0, 0.0]])))
+    assert main(["slam2d", str(good), "--filter", "pf", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown filter" in capsys.readouterr().err
