@@ -29,8 +29,6 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
     "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
                "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
-    "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
-               "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
 }
 
 
