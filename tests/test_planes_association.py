@@ -125,3 +125,16 @@ def test_merge_scatter_matches_pooled_points_and_polygon_distance():
     assert polygon_distance(sq, sq + np.array([3.0, 0])) == 2.0
     assert polygon_distance(sq, sq + np.array([0.5, 0.5])) == 0.0
     assert np.isclose(polygon_distance(sq, sq + np.array([2.0, 2.0])), np.sqrt(2.0))
+
+
+def test_opposite_walls_at_equal_distance_are_not_confused():
+    # the sensor halfway between two parallel walls: both planes have d = 5, normals opposite
+    x0 = np.zeros(6)
+    pm = PlaneMap()
+    left, right = np.array([0.0, -1.0, 0, 5.0]), np.array([0.0, 1.0, 0, 5.0])  # y = 5 and y = -5
+    pm.add(0, x0, wall_feature(x0, left, [-3, 5, 0], [3, 5, 0]), left, 0)
+    pm.add(1, x0, wall_feature(x0, right, [-3, -5, 0], [3, -5, 0]), right, 0)
+    feats = [wall_feature(x0, right, [-3, -5, 0], [3, -5, 0]), wall_feature(x0, left, [-3, 5, 0], [3, 5, 0])]
+    Pv = np.diag([0.05, 0.05, 0.01, 1e-4, 1e-4, 1e-3])
+    res = run(x0, x0, Pv, pm, [0, 1], np.array([left, right]), feats)
+    assert sorted(res.matches) == [(0, 1), (1, 0)]

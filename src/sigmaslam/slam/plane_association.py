@@ -41,10 +41,12 @@ class AssociationSettings:
         gate_probability: probability mass inside the χ²(3) innovation gate.
         extent_margin: metres by which the scatter ellipse is grown and within which two hulls
             count as touching (covers doorways, occlusion gaps and drift of the extents).
+        max_normal_angle: degrees; measured and predicted normals further apart never match.
     """
 
     gate_probability: float = 0.999
     extent_margin: float = 1.0
+    max_normal_angle: float = 45.0
 
     @property
     def gate(self) -> float:
@@ -86,8 +88,13 @@ class Association:
     decisions: list[Decision] = field(default_factory=list)
 
 
-def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array) -> Array:
+def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array,
+                           max_normal_angle: float = 45.0) -> Array:
     """Squared Mahalanobis distances ``d²[i, j]`` of measured planes to predicted ones (3 dof).
+
+    Pairs whose measured and predicted normals differ by more than ``max_normal_angle`` degrees
+    get ``d² = ∞`` (the minimal coordinates are only valid near the predicted normal, and two faces
+    of a wall or two opposite walls at equal distance differ only in the normal's sign).
 
     Args:
         z: ``(M, 4)`` measured planes ``[n_L, d_L]``; noises: ``(M, 4, 4)`` their noise R.
@@ -106,7 +113,10 @@ def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array) -> Ar
     nu3 = np.einsum("mki,mlk->mli", B, nu)
     S3 = np.einsum("mki,mlkj,mjh->mlih", B, S, B)
     sol = np.linalg.solve(S3, nu3[..., None])[..., 0]
-    return np.einsum("mli,mli->ml", nu3, sol)
+    d2 = np.einsum("mli,mli->ml", nu3, sol)
+    # the tangent projection is blind to a flipped normal (ν purely radial): such pairs never match
+    facing = np.einsum("mi,li->ml", z[:, :3], zhat[:, :3]) > np.cos(np.deg2rad(max_normal_angle))
+    return np.where(facing, d2, np.inf)
 
 
 def extent_overlap(
@@ -161,7 +171,7 @@ def associate_planes(
     zhat = np.asarray(zhat, dtype=float).reshape(-1, 4)
     landmark_planes = np.asarray(landmark_planes, dtype=float).reshape(-1, 4)
     M, L = len(z), len(landmark_ids)
-    d2 = innovation_mahalanobis(z, noises, zhat, np.asarray(C, dtype=float))
+    d2 = innovation_mahalanobis(z, noises, zhat, np.asarray(C, dtype=float), settings.max_normal_angle)
     gated = d2 <= settings.gate
     feasible = np.zeros((M, L), dtype=bool)
     for i, j in zip(*np.nonzero(gated)):
@@ -196,6 +206,7 @@ def associate_planes(
             best = float(d2[i].min()) if L else None
             reason = ("no landmark in view" if L == 0 else
                       "outside the chi2 gate" if n_gated == 0 else "gated but extents apart")
+            best = None if best is not None and not np.isfinite(best) else best
             result.new.append(i)
             result.decisions.append(Decision(i, "new", None, best, n_gated, n_ext, reason))
     return result

@@ -19,7 +19,8 @@ Two motion models share that control:
 :class:`PlaneObservation` is eq 31, :class:`PlaneAugmentation` eq 32, and :func:`transfer_extent`
 eq 33. Every model is vectorized over leading axes (stacked sigma points).
 
-Unit-norm constraint. A landmark's normal is renormalized after every update by
+Unit-norm constraint. A landmark's normal is renormalized after every update and augmentation (the
+engine calls :meth:`PlaneObservation.constrain`) by
 :func:`normalize_landmark_block`: ``(n, d) ← (n, d)/‖n‖`` with the covariance projected by the
 Jacobian of that map, ``P ← J P Jᵀ``. The projection removes the radial variance of ``n``, which
 would leave ``P`` singular (the 4×4 plane covariance has rank 3); a tiny radial floor
@@ -198,6 +199,10 @@ class PlaneObservation:
         """Innovation ``a − b`` (no angles in a plane measurement)."""
         return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
 
+    def constrain(self, x: Array, P: Array, start: int) -> None:
+        """Unit-norm constraint on the landmark at ``start`` after an update (the engine calls it)."""
+        normalize_landmark_block(x, P, start)
+
     def jacobian(self, xv: ArrayLike, xm: ArrayLike) -> tuple[Array, Array]:
         """``(∂h/∂x_v, ∂h/∂m)`` of eq 31, shapes ``(..., 4, 6)`` and ``(..., 4, 4)``."""
         xv = np.asarray(xv, dtype=float)
@@ -285,19 +290,19 @@ def normalization_jacobian(xm: ArrayLike) -> Array:
 def normalize_landmark_block(
     x: Array, P: Array, start: int, radial_floor: float = RADIAL_FLOOR
 ) -> tuple[Array, Array]:
-    """Restore ``‖n‖ = 1`` for the landmark at ``x[start:start+4]`` (unbatched state, in place).
+    """Restore ``‖n‖ = 1`` for the landmark at ``x[..., start:start+4]``, in place (batch axes allowed).
 
     ``x_m ← x_m/‖n‖``; the covariance rows and columns of the block are projected with
     :func:`normalization_jacobian` (``P ← J P Jᵀ`` on the block, ``P_·m ← P_·m Jᵀ`` across), and
     ``radial_floor² n̂ n̂ᵀ`` is added to the normal block so ``P`` stays positive definite.
     """
     sl = slice(start, start + PLANE_SIZE)
-    J = normalization_jacobian(x[sl])
-    x[sl] = normalize_plane(x[sl])
-    P[sl, :] = J @ P[sl, :]
-    P[:, sl] = P[:, sl] @ J.T
-    nh = x[start : start + 3]
-    P[start : start + 3, start : start + 3] += radial_floor**2 * np.outer(nh, nh)
+    J = normalization_jacobian(x[..., sl])
+    x[..., sl] = normalize_plane(x[..., sl])
+    P[..., sl, :] = J @ P[..., sl, :]
+    P[..., :, sl] = P[..., :, sl] @ np.swapaxes(J, -1, -2)
+    nh = x[..., start : start + 3]
+    P[..., start : start + 3, start : start + 3] += radial_floor**2 * (nh[..., :, None] * nh[..., None, :])
     return x, P
 
 

@@ -1,0 +1,101 @@
+"""``sigmaslam run DATASET``: planar SLAM on a scan dataset, with a progress bar and a result folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+FILTER_CHOICES = ["rspkf", "ukf", "ckf", "ekf"]
+
+
+def _progress_bar():
+    """A rich progress bar and a ``progress(stage, done, total)`` callback driving it."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(TextColumn("{task.description:>8}"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False)
+    tasks: dict[str, int] = {}
+    started: dict[str, float] = {}
+
+    def progress(stage: str, done: int, total: int | None) -> None:
+        import time
+
+        if stage not in tasks:
+            tasks[stage] = bar.add_task(stage, total=total, rate="")
+            started[stage] = time.perf_counter()
+        elapsed = time.perf_counter() - started[stage]
+        rate = f"{done / elapsed:.1f} scans/s" if elapsed > 0 else ""
+        bar.update(tasks[stage], completed=done, rate=rate)
+
+    return bar, progress
+
+
+def open_scans(path: Path):
+    """Open a scan dataset: the datasets registry's ``open_dataset`` when there is one, else uos."""
+    from .. import datasets
+
+    opener = getattr(datasets, "open_dataset", None)
+    if opener is not None:
+        return opener(path)
+    from ..datasets.uos import UosDataset
+
+    return UosDataset(path)
+
+
+@click.command()
+@click.argument("dataset", type=click.Path(exists=True, path_type=Path))
+@click.option("--filter", "filter_name", type=click.Choice(FILTER_CHOICES, case_sensitive=False),
+              default="rspkf", show_default=True, help="Moment-matching rule of the filter.")
+@click.option("--filters", "filters", default=None, metavar="LIST",
+              help="Several filters on the same planes: 'all' or a comma list (e.g. ukf,rspkf).")
+@click.option("--mode", type=click.Choice(["partial", "full"]), default="partial", show_default=True,
+              help="partial: rule on vehicle + observed landmarks (O(n²)); full: on the whole state.")
+@click.option("--motion", type=click.Choice(["se3", "euler"]), default="se3", show_default=True,
+              help="Motion model: exact SE(3) composition or the paper's additive Euler (eq 30).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Result folder (replaced atomically at the end).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the stochastic rule.")
+@click.option("--max-scans", type=int, default=None, help="Process only the first N scans.")
+@click.option("--n-max", type=int, default=10, show_default=True, help="RSPKF iterations N_max.")
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion: str, out: Path,
+        seed: int, max_scans: int | None, n_max: int, no_figures: bool) -> None:
+    """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
+
+    Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
+    dataset has ground truth, the association log and the paper's figures 3, 5, 6 and 7 to OUT.
+    """
+    from ..errors import ParameterError
+    from ..pipeline import SlamSettings, run_filters, run_planar_slam, write_comparison, write_run
+
+    if max_scans is not None and max_scans < 1:
+        raise ParameterError("--max-scans must be at least 1")
+    scans = open_scans(dataset)
+    settings = SlamSettings(filter=filter_name.lower(), mode=mode, motion=motion, seed=seed, n_max=n_max)
+    bar, progress = _progress_bar()
+    description = str(dataset)
+    if filters:
+        names = FILTER_CHOICES if filters.strip().lower() == "all" else [
+            f.strip().lower() for f in filters.split(",") if f.strip()]
+        bad = [f for f in names if f not in FILTER_CHOICES]
+        if bad:
+            raise ParameterError(f"unknown filter(s) {', '.join(bad)}: "
+                                 f"choose from {', '.join(FILTER_CHOICES)}")
+        with bar:
+            results = run_filters(scans, names, settings=settings, max_scans=max_scans, progress=progress,
+                                  description=description)
+        write_comparison(results, out, figures=not no_figures)
+        click.echo((out / "comparison.md").read_text(encoding="utf-8"))
+    else:
+        with bar:
+            result = run_planar_slam(scans, settings.filter, settings=settings, max_scans=max_scans,
+                                     progress=progress, description=description)
+        write_run(result, out, figures=not no_figures)
+        if result.metrics:
+            m = result.metrics
+            click.echo(f"{result.filter}: position error mean {m['position_error']['mean']:.3f} m, "
+                       f"max {m['position_error']['max']:.3f} m; rotation error mean "
+                       f"{m['rotation_error']['mean_deg']:.2f} deg "
+                       f"(odometry only: max {m['odometry_position_error']['max']:.3f} m)")
+    click.echo(f"results in {out}")

@@ -1,0 +1,134 @@
+"""Figures of planar SLAM runs: the paper's Fig. 3 (odometry error), Fig. 5 (map), Figs 6-7 (errors).
+
+Each function returns a :class:`matplotlib.figure.Figure` (no pyplot state); colours per filter come
+from :mod:`sigmaslam.eval.plots`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from ..eval.plots import color_for, plot_error_over_time
+from .metrics import error_norms, odometry_errors
+
+Array = NDArray[np.float64]
+
+
+def figure_odometry_error(odometry: Array, truth: Array, scans: Array | None = None) -> Figure:
+    """Fig. 3: the per-scan odometry error ``u_odometry − u_true`` against ground truth.
+
+    Left: translation errors (cm) and rotation errors (rad) per scan, with their means (the bias).
+    Right: histograms of the same errors with a Gaussian of equal mean and variance, which shows
+    the spread is not Gaussian (heavy tails, skew).
+    """
+    e = odometry_errors(odometry, truth)
+    k = np.arange(1, len(e) + 1) if scans is None else np.asarray(scans)[1:]
+    fig = Figure(figsize=(11, 6), layout="constrained")
+    axes = fig.subplots(2, 2, width_ratios=[2.2, 1])
+    groups = [(e[:, :3] * 100.0, ["δx", "δy", "δz"], "translation error [cm]"),
+              (e[:, 3:], ["δα", "δβ", "δγ"], "rotation error [rad]")]
+    colours = ["#1f77b4", "#2ca02c", "#d62728"]
+    for row, (vals, names, label) in enumerate(groups):
+        ax, hx = axes[row]
+        for j in range(3):
+            mean = vals[:, j].mean()
+            ax.plot(k, vals[:, j], lw=0.9, color=colours[j], label=f"{names[j]} (mean {mean:+.3g})")
+            ax.axhline(vals[:, j].mean(), color=colours[j], lw=0.8, ls="--")
+            hx.hist(vals[:, j], bins=40, density=True, histtype="step", color=colours[j])
+            mu, sd = vals[:, j].mean(), vals[:, j].std() + 1e-12
+            grid = np.linspace(vals[:, j].min(), vals[:, j].max(), 200)
+            hx.plot(grid, np.exp(-0.5 * ((grid - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)),
+                    color=colours[j], lw=0.7, ls=":")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small", loc="upper right")
+        hx.set_xlabel(label)
+        hx.set_ylabel("density (dotted: Gaussian fit)")
+        hx.grid(True, alpha=0.3)
+    axes[1][0].set_xlabel("scan")
+    axes[0][0].set_title("Odometry error per scan (relative motion) against ground truth")
+    return fig
+
+
+def landmark_polygons(plane_map, landmarks: Mapping[int, tuple[Array, Array]]) -> dict[int, Array]:
+    """Each landmark's hull as a polygon on its current plane, by id."""
+    polys = {}
+    for lid, (plane, _) in landmarks.items():
+        if lid in plane_map.extents:
+            poly = plane_map.polygon(lid, plane)
+            if len(poly) >= 2:
+                polys[lid] = poly
+    return polys
+
+
+def figure_map(
+    result,
+    truth: Array | None = None,
+    odometry: Array | None = None,
+    every: int = 10,
+    k: float = 2.0,
+) -> Figure:
+    """Fig. 5: top view of the planar map (landmark hulls), estimated path with ``k``-σ position
+    ellipses every ``every`` scans, the true path and the odometry-only path.
+
+    Roughly horizontal planes (ground) are filled lightly; vertical ones (walls) are drawn as their
+    footprint outline.
+    """
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    polys = landmark_polygons(result.plane_map, result.landmarks)
+    vertical = {lid: abs(result.landmarks[lid][0][2]) for lid in polys}
+    flat = [p[:, :2] for lid, p in polys.items() if vertical[lid] > 0.7]
+    walls = [p[:, :2] for lid, p in polys.items() if vertical[lid] <= 0.7]
+    if flat:
+        ax.add_collection(PolyCollection(flat, facecolors="#dddddd", edgecolors="#bbbbbb", alpha=0.4,
+                                         linewidths=0.5))
+    if walls:
+        ax.add_collection(LineCollection([np.vstack([w, w[:1]]) for w in walls], colors="#555555",
+                                         linewidths=1.0))
+    if truth is not None:
+        ax.plot(truth[:, 0, 3], truth[:, 1, 3], color="#ff8c00", lw=1.6, label="ground truth")
+    if odometry is not None:
+        ax.plot(odometry[:, 0, 3], odometry[:, 1, 3], "--", color=color_for("odometry"), lw=1.0,
+                label="odometry only")
+    c = color_for(result.filter)
+    p = result.poses[:, :3, 3]
+    ax.plot(p[:, 0], p[:, 1], color=c, lw=1.3, label=f"{result.filter.upper()} estimate")
+    sel = np.arange(0, len(p), max(1, every))
+    covs = result.P_vehicle[sel][:, :2, :2]
+    th = np.linspace(0, 2 * np.pi, 33)
+    circle = np.stack([np.cos(th), np.sin(th)])
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
+    axes = vecs * (k * np.sqrt(np.clip(vals, 0, None)))[:, None, :]
+    pts = p[sel, :2, None] + axes @ circle
+    ax.add_collection(LineCollection(np.swapaxes(pts, 1, 2), colors=c, linewidths=0.7, alpha=0.8))
+    ax.plot([], [], color=c, lw=0.7, label=f"{k:g}σ position ellipses")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"Planar map ({len(result.landmarks)} planes) and paths")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="best")
+    return fig
+
+
+def figure_errors(results: list, which: str = "position") -> Figure:
+    """Figs 6-7: position (m) or rotation (deg) error norm over scans, one line per filter, with the
+    odometry-only baseline."""
+    series: dict[str, Array] = {}
+    truth = results[0].ground_truth
+    for r in results:
+        ep, er = error_norms(r.poses, r.ground_truth)
+        series[r.filter] = ep if which == "position" else np.degrees(er)
+    op, orot = error_norms(results[0].odometry, truth)
+    series["odometry"] = op if which == "position" else np.degrees(orot)
+    label = "position error norm [m]" if which == "position" else "rotation error norm [deg]"
+    fig = plot_error_over_time(series, x=results[0].scans, xlabel="scan", ylabel=label,
+                               title=f"{which.capitalize()} error norm over scans")
+    return fig

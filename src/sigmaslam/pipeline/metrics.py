@@ -1,0 +1,79 @@
+"""The numbers of a planar SLAM run against ground truth (what ``metrics.json`` holds).
+
+Per scan k: position error norm ``‖p̂_k − p_k‖`` and rotation error norm ``∠(R̂_kᵀR_k)`` (paper
+Figs 6-7), for the filter and for the odometry-only baseline (the ``.pose`` estimates); their mean,
+max and RMSE; APE (no alignment: the estimate is in the dataset's frame) and RPE over one scan;
+the NEES of the 6-DoF vehicle state ``[p, α, β, γ]`` (angles wrapped) against χ²(6); the per-scan
+odometry error ``u_odometry − u_true`` (Fig. 3); per-scan timings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..eval.metrics import (
+    absolute_pose_error,
+    error_statistics,
+    nees,
+    nees_summary,
+    position_error_norm,
+    relative_pose_error,
+    rotation_error_norm,
+)
+from ..geometry import pose_to_state, wrap_angle
+from ..slam.planes import odometry_increment
+
+Array = NDArray[np.float64]
+
+
+def error_norms(poses: Array, truth: Array) -> tuple[Array, Array]:
+    """Position (m) and rotation (rad) error norms per scan of poses ``(T, 4, 4)``."""
+    return (position_error_norm(poses[:, :3, 3], truth[:, :3, 3]),
+            rotation_error_norm(poses[:, :3, :3], truth[:, :3, :3]))
+
+
+def odometry_errors(odometry: Array, truth: Array) -> Array:
+    """Per-step odometry error ``u_odometry − u_true`` ``(T−1, 6)`` (angles wrapped), paper Fig. 3."""
+    e = odometry_increment(odometry[:-1], odometry[1:]) - odometry_increment(truth[:-1], truth[1:])
+    e[:, 3:] = wrap_angle(e[:, 3:])
+    return e
+
+
+def _stats(e: Array) -> dict:
+    return error_statistics(e).to_dict()
+
+
+def planar_metrics(result) -> dict:
+    """``metrics.json`` of a :class:`~sigmaslam.pipeline.run.RunResult` that has ground truth."""
+    truth = result.ground_truth
+    ep, er = error_norms(result.poses, truth)
+    op, orot = error_norms(result.odometry, truth)
+    x_true = pose_to_state(truth)
+    try:
+        eps = nees(result.x_vehicle, x_true, result.P_vehicle, angle_indices=(3, 4, 5))
+    except Exception:  # a covariance that is not PD: report NaN rather than fail the run
+        eps = np.full(len(ep), np.nan)
+    out = {
+        "n_scans": len(ep),
+        "position_error": {**_stats(ep), "per_scan": ep.tolist()},
+        "rotation_error": {**_stats(er), "per_scan": er.tolist(),
+                           "mean_deg": float(np.degrees(np.mean(er))),
+                           "max_deg": float(np.degrees(np.max(er)))},
+        "odometry_position_error": {**_stats(op), "per_scan": op.tolist()},
+        "odometry_rotation_error": {**_stats(orot), "per_scan": orot.tolist()},
+        "ape": absolute_pose_error(result.poses, truth).to_dict(),
+        "odometry_ape": absolute_pose_error(result.odometry, truth).to_dict(),
+        "nees": {**nees_summary(eps, dof=6).to_dict(), "per_scan": eps.tolist()},
+        "timings_ms": {k: {"mean": float(np.nanmean(v) * 1e3), "max": float(np.nanmax(v) * 1e3),
+                           "per_scan": (v * 1e3).tolist()}
+                       for k, v in result.timings.items() if not k.startswith("n_")},
+    }
+    if len(ep) > 1:
+        out["rpe"] = relative_pose_error(result.poses, truth, 1).to_dict()
+        out["odometry_rpe"] = relative_pose_error(result.odometry, truth, 1).to_dict()
+        oe = odometry_errors(result.odometry, truth)
+        out["odometry_error"] = {"mean": oe.mean(0).tolist(), "std": oe.std(0).tolist(),
+                                 "rms": np.sqrt((oe**2).mean(0)).tolist(),
+                                 "components": ["dx", "dy", "dz", "dalpha", "dbeta", "dgamma"]}
+    return out

@@ -1,0 +1,253 @@
+"""One planar SLAM step per scan (paper §4.2): predict with odometry, associate, update, augment.
+
+:meth:`PlanarSlam.step` reads as the algorithm::
+
+    state = engine.predict(state, u, Q)                       # eqs 22-23, motion model (SE(3) or eq 30)
+    z, R = measurements(planes)                               # eq 31 measurement and its noise
+    association = associate(state, planes, z, R)              # χ² gate + extent test + Hungarian
+    state = update(state, association.matches, z, R)          # eqs 24-25, then ‖n‖ = 1 restored
+    state = augment(state, association.new, z, R)             # eq 26 with eq 32
+    map.merge / map.add                                       # eq 33: centroid, scatter, hull
+
+The noise model is explicit in :class:`NoiseSettings`. The odometry error of real data is biased and
+not Gaussian (paper Fig. 3): the defaults of ``odometry_sigma`` are the root-mean-square per-step
+errors of the synthetic campus's odometry measured on a calibration sequence (seed 1000, not used
+for evaluation), which covers bias and spread alike; nothing is tuned on the truth of the run
+being evaluated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ParameterError
+from ..gaussian import make_rule
+from ..geometry import pose_to_state
+from ..slam.engine import SlamEngine
+from ..slam.plane_association import Association, AssociationSettings, associate_planes
+from ..slam.plane_map import PlaneMap
+from ..slam.planes import (
+    PlaneAugmentation,
+    PlaneObservation,
+    make_motion,
+    plane_measurement_noise,
+)
+from ..slam.state import SlamState
+
+Array = NDArray[np.float64]
+
+FILTERS = ("ekf", "ukf", "ckf", "rspkf")
+
+
+@dataclass
+class NoiseSettings:
+    """Noise of the planar SLAM models.
+
+    Attributes:
+        odometry_sigma: per-step standard deviations of ``[δx δy δz]`` (m) and ``[δα δβ δγ]``
+            (rad) of the odometry ``u``: ``Q = diag(σ²)`` (eq 22).
+        odometry_scale: additional standard deviation per metre travelled in the step, on
+            ``δx δy δz`` and on the angles (``σ_i += scale_i · ‖δp‖``), for the scale-like part
+            of the odometry error.
+        measurement_inflation: factor on the standard deviations of the extractor's (n, d) fit
+            covariance (model error the least-squares fit does not see).
+        normal_floor: floor on the standard deviation of each normal component (rad).
+        distance_floor: floor on the standard deviation of d (m).
+        initial_sigma: standard deviation of the first pose (position m, angles rad); the map is
+            anchored at the first ``.pose``.
+    """
+
+    odometry_sigma: tuple[float, ...] = (0.03, 0.03, 0.01, 0.004, 0.004, 0.006)
+    odometry_scale: tuple[float, ...] = (0.02, 0.02, 0.0, 0.0, 0.0, 0.003)
+    measurement_inflation: float = 3.0
+    normal_floor: float = float(np.deg2rad(0.5))
+    distance_floor: float = 0.02
+    initial_sigma: tuple[float, float] = (1e-3, 1e-4)
+
+    def odometry_covariance(self, u: Array) -> Array:
+        """``Q`` of one odometry step ``u`` (6×6 diagonal)."""
+        step = float(np.linalg.norm(np.asarray(u)[:3]))
+        sigma = np.asarray(self.odometry_sigma, float) + np.asarray(self.odometry_scale, float) * step
+        return np.diag(sigma**2)
+
+
+@dataclass
+class SlamSettings:
+    """Everything a planar SLAM run depends on (stored in the run folder).
+
+    Attributes:
+        filter: the moment-matching rule: ``ekf``, ``ukf``, ``ckf`` or ``rspkf``.
+        mode: ``partial`` (rule on the vehicle + observed landmarks, O(n²)) or ``full``.
+        motion: ``se3`` (exact composition, default) or ``euler`` (the paper's eq 30).
+        seed: seed of the stochastic rule's generator.
+        n_max, n_min, eps: the stochastic rule's iterations: exactly ``n_max`` (10, as in the paper)
+            unless ``n_min`` and ``eps`` (the authors' adaptive stopping, 5 and 5e-3) are given.
+        sequential: update one landmark at a time (re-linearizing in between) instead of stacked.
+        sensor_range: landmarks whose extent is farther than this (m) are not association
+            candidates.
+        min_points: measured planes with fewer points are ignored.
+    """
+
+    filter: str = "rspkf"
+    mode: str = "partial"
+    motion: str = "se3"
+    seed: int = 0
+    n_max: int = 10
+    n_min: int | None = None
+    eps: float | None = None
+    sequential: bool = True
+    sensor_range: float = 40.0
+    min_points: int = 0
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    association: AssociationSettings = field(default_factory=AssociationSettings)
+
+    def __post_init__(self) -> None:
+        if self.filter not in FILTERS:
+            raise ParameterError(f"unknown filter {self.filter!r}: choose one of {', '.join(FILTERS)}")
+        if self.mode not in ("partial", "full"):
+            raise ParameterError(f"unknown mode {self.mode!r}: choose partial or full")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class StepRecord:
+    """What one scan did: the vehicle estimate, the decisions and the time each part took."""
+
+    scan: int
+    x_vehicle: Array
+    P_vehicle: Array
+    n_planes: int
+    n_matches: int
+    n_new: int
+    n_landmarks: int
+    decisions: list[dict]
+    timings: dict[str, float]
+
+
+def make_rule_for(settings: SlamSettings):
+    """The moment-matching rule of ``settings.filter`` with the run's seeded generator."""
+    params = {}
+    if settings.filter == "rspkf":
+        params = {"n_max": settings.n_max, "n_min": settings.n_min, "eps": settings.eps}
+    return make_rule(settings.filter, rng=np.random.default_rng(settings.seed), **params)
+
+
+class PlanarSlam:
+    """Planar-landmark SLAM over scans: the filter state, the landmark extents and one step per scan."""
+
+    def __init__(self, settings: SlamSettings, initial_pose: Array):
+        self.settings = settings
+        self.motion = make_motion(settings.motion)
+        self.observation = PlaneObservation()
+        self.augmentation = PlaneAugmentation()
+        self.engine = SlamEngine(make_rule_for(settings), self.motion, self.observation,
+                                 self.augmentation, mode=settings.mode, sequential=settings.sequential)
+        sp, sa = settings.noise.initial_sigma
+        P0 = np.diag([sp**2] * 3 + [sa**2] * 3)
+        self.state = SlamState.initial(pose_to_state(initial_pose), P0)
+        self.map = PlaneMap()
+
+    # ----------------------------------------------------------------- the step
+    def step(self, odometry: Array | None, planes: list, scan_index: int) -> StepRecord:
+        """Process one scan's odometry ``u`` (None for the first scan) and measured planes."""
+        t = {}
+        t0 = time.perf_counter()
+        if odometry is not None:
+            self.state = self.engine.predict(self.state, odometry,
+                                             self.settings.noise.odometry_covariance(odometry))  # 22-23
+        t["predict"] = time.perf_counter() - t0
+        planes = [p for p in planes if p.n_points >= self.settings.min_points]
+        z, R = self.measurements(planes)                                                     # eq 31
+        t1 = time.perf_counter()
+        association = self.associate(planes, z, R)                              # χ² gate + extents
+        t2 = time.perf_counter()
+        self.update(association, z, R)                                                  # eqs 24-25
+        t3 = time.perf_counter()
+        new_ids = self.augment(association, z, R)                                     # eqs 26, 32
+        self.merge_extents(association, new_ids, planes, scan_index)                       # eq 33
+        t4 = time.perf_counter()
+        t.update(associate=t2 - t1, update=t3 - t2, augment=t4 - t3, filter=t4 - t0)
+        decisions = []
+        new_iter = iter(new_ids)
+        for d in association.decisions:
+            row = d.to_dict()
+            if d.kind == "new":
+                row["landmark"] = next(new_iter)
+            decisions.append(row)
+        nv = self.state.vehicle_size
+        return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
+                          len(planes), len(association.matches), len(new_ids),
+                          len(self.state.landmark_ids), decisions, t)
+
+    # ----------------------------------------------------------------- the parts
+    def measurements(self, planes: list) -> tuple[Array, Array]:
+        """``z = [n_L, d_L]`` of each measured plane and its noise ``R`` (see :class:`NoiseSettings`)."""
+        noise = self.settings.noise
+        if not planes:
+            return np.zeros((0, 4)), np.zeros((0, 4, 4))
+        z = np.array([p.vector for p in planes])
+        R = np.array([plane_measurement_noise(p.covariance, noise.measurement_inflation,
+                                              noise.normal_floor, noise.distance_floor) for p in planes])
+        return z, R
+
+    def candidates(self) -> list[int]:
+        """Landmarks whose extent comes within ``sensor_range`` of the vehicle's position."""
+        p = self.state.x[:3]
+        out = []
+        for lid in self.state.landmark_ids:
+            ext = self.map.extents[lid]
+            radius = float(np.max(np.linalg.norm(ext.hull - ext.centroid, axis=1))) if len(ext.hull) else 0.0
+            if np.linalg.norm(ext.centroid - p) - radius <= self.settings.sensor_range:
+                out.append(lid)
+        return out
+
+    def associate(self, planes: list, z: Array, R: Array) -> Association:
+        """χ² gate on the predicted plane observations, extent test, one measurement per landmark."""
+        ids = self.candidates() if len(planes) else []
+        if ids:
+            zhat, C = self.engine.predict_observations(self.state, ids)
+            lm = np.array([self.state.x[self.state.landmark_slice(lid)] for lid in ids])
+        else:
+            zhat, C, lm = np.zeros((0, 4)), np.zeros((0, 0)), np.zeros((0, 4))
+        nv = self.state.vehicle_size
+        return associate_planes(self.state.x[:nv], planes, z, R, ids, lm, zhat, C, self.map,
+                                self.settings.association)
+
+    def update(self, association: Association, z: Array, R: Array) -> None:
+        """Eqs 24-25 for the matched planes, then the unit-norm constraint on those landmarks."""
+        if not association.matches:
+            return
+        meas = [i for i, _ in association.matches]
+        ids = [lid for _, lid in association.matches]
+        self.state, _ = self.engine.update(self.state, ids, z[meas], R[meas])  # + unit norm (constrain)
+
+    def augment(self, association: Association, z: Array, R: Array) -> list[int]:
+        """Eq 26 with the augmentation model (eq 32) for every new plane; returns the new ids."""
+        if not association.new:
+            return []
+        new_ids = [self.map.new_id() for _ in association.new]
+        self.state = self.engine.augment(self.state, new_ids, z[association.new], R[association.new])
+        return new_ids
+
+    def merge_extents(self, association: Association, new_ids: list[int], planes: list, scan: int) -> None:
+        """Eq 33 at the updated vehicle estimate: start new extents, merge matched ones."""
+        nv = self.state.vehicle_size
+        xv = self.state.x[:nv]
+        for i, lid in association.matches + association.extent_only:
+            self.map.merge(lid, xv, planes[i], self.state.x[self.state.landmark_slice(lid)], scan)
+        for i, lid in zip(association.new, new_ids):
+            self.map.add(lid, xv, planes[i], self.state.x[self.state.landmark_slice(lid)], scan)
+
+    def landmarks(self) -> dict[int, tuple[Array, Array]]:
+        """Every landmark's plane ``[n_W, d_W]`` and its 4×4 covariance."""
+        out = {}
+        for lid in self.state.landmark_ids:
+            sl = self.state.landmark_slice(lid)
+            out[lid] = (self.state.x[sl].copy(), self.state.P[sl, sl].copy())
+        return out

@@ -1,0 +1,254 @@
+"""Run planar SLAM over a scan dataset: extract planes per scan, filter, collect the results.
+
+``run_planar_slam(dataset, "rspkf")`` streams the scans (one in memory at a time), extracts the
+planes of each, and feeds the odometry between consecutive ``.pose`` estimates and the planes to
+:class:`~sigmaslam.pipeline.planar.PlanarSlam`. Several filters on the same data share one
+extraction: :func:`extract_sequence` keeps only the small :class:`ScanPlanes` records (planes
+without their point indices), and :func:`run_planar_slam` accepts such a list in place of a
+dataset.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry import state_to_pose
+from ..slam.plane_map import PlaneMap
+from ..slam.planes import odometry_increment
+from .planar import PlanarSlam, SlamSettings
+
+Array = NDArray[np.float64]
+#: ``progress(stage, done, total)`` called after every scan (stage: "extract" or the filter name;
+#: total may be None)
+Progress = Callable[[str, int, int | None], None]
+
+
+@dataclass
+class ScanPlanes:
+    """One scan reduced to what the filter needs: its odometry pose and its measured planes."""
+
+    index: int
+    timestamp: float
+    odometry_pose: Array
+    planes: list
+    extract_seconds: float
+    read_seconds: float = 0.0
+
+
+@dataclass
+class RunResult:
+    """Everything one planar SLAM run produced (written to a folder by ``write_run``).
+
+    Attributes:
+        filter: rule name; settings: the :class:`SlamSettings` as a dict; dataset: a description.
+        scans, timestamps: ``(T,)`` scan indices and times.
+        poses: ``(T, 4, 4)`` estimated vehicle poses; x_vehicle ``(T, 6)``, P_vehicle ``(T, 6, 6)``.
+        odometry: ``(T, 4, 4)`` the ``.pose`` estimates (odometry only).
+        ground_truth: ``(T, 4, 4)`` or None.
+        landmarks: id → (plane ``[n_W, d_W]``, 4×4 covariance); plane_map: their extents.
+        decisions: the association log, one dict per measured plane (with its scan).
+        timings: per-scan seconds: read, extract, predict, associate, update, augment, filter.
+        metrics: filled by :func:`sigmaslam.pipeline.metrics.planar_metrics` when truth exists.
+    """
+
+    filter: str
+    settings: dict
+    dataset: str
+    scans: Array
+    timestamps: Array
+    poses: Array
+    x_vehicle: Array
+    P_vehicle: Array
+    odometry: Array
+    ground_truth: Array | None
+    landmarks: dict
+    plane_map: PlaneMap
+    decisions: list[dict]
+    timings: dict[str, Array]
+    metrics: dict = field(default_factory=dict)
+    wall_seconds: float = 0.0
+
+
+def _strip(planes: list) -> list:
+    """Planes without their point indices (keeps a cached sequence small)."""
+    return [replace(p, point_indices=None) if getattr(p, "point_indices", None) is not None else p
+            for p in planes]
+
+
+def default_extractor() -> Callable:
+    """The project's plane extractor with its default parameters: ``scan -> list[PlaneFeature]``."""
+    from ..features.extract import PlaneExtractor
+
+    return PlaneExtractor().extract
+
+
+def extract_sequence(
+    scans: Iterable, extractor: Callable | None = None, max_scans: int | None = None
+) -> Iterator[ScanPlanes]:
+    """Stream ``ScanPlanes`` from scans: each scan is read, its planes extracted, then dropped."""
+    extractor = extractor or default_extractor()
+    it = iter(scans)
+    k = 0
+    while max_scans is None or k < max_scans:
+        t0 = time.perf_counter()
+        try:
+            scan = next(it)
+        except StopIteration:
+            return
+        t1 = time.perf_counter()
+        planes = _strip(extractor(scan))
+        t2 = time.perf_counter()
+        yield ScanPlanes(int(scan.index), float(scan.timestamp), np.asarray(scan.odometry_pose, float),
+                         planes, t2 - t1, t1 - t0)
+        k += 1
+
+
+def dataset_ground_truth(dataset) -> Array | None:
+    """The dataset's ground-truth poses ``(N, 4, 4)`` if it has any (else None)."""
+    for name in ("ground_truth", "groundtruth", "truth"):
+        gt = getattr(dataset, name, None)
+        if callable(gt):
+            gt = gt()
+        if gt is not None:
+            return np.asarray(gt, dtype=float)
+    return None
+
+
+def run_planar_slam(
+    dataset,
+    filter_name: str = "rspkf",
+    *,
+    settings: SlamSettings | None = None,
+    extractor: Callable | None = None,
+    max_scans: int | None = None,
+    ground_truth: Array | None = None,
+    progress: Progress | None = None,
+    description: str = "",
+) -> RunResult:
+    """Planar SLAM with rule ``filter_name`` over ``dataset`` (scans, or a list of :class:`ScanPlanes`).
+
+    The trajectory starts at the first scan's ``.pose`` and stays in the dataset's world frame.
+    ``ground_truth`` defaults to the dataset's own (``dataset.ground_truth``) when it has one; with
+    truth the result's ``metrics`` are filled in.
+    """
+    from .metrics import planar_metrics
+
+    settings = replace(settings or SlamSettings(), filter=filter_name)
+    if ground_truth is None:
+        ground_truth = dataset_ground_truth(dataset)
+    if isinstance(dataset, list | tuple) and (not dataset or isinstance(dataset[0], ScanPlanes)):
+        sequence: Iterable[ScanPlanes] = dataset[:max_scans] if max_scans else dataset
+        total: int | None = len(sequence)
+    else:
+        sequence = extract_sequence(dataset, extractor, max_scans)
+        total = _length(dataset, max_scans)
+    wall0 = time.perf_counter()
+    slam: PlanarSlam | None = None
+    prev_pose = None
+    records, rows = [], []
+    for k, item in enumerate(sequence):
+        if slam is None:
+            slam = PlanarSlam(settings, item.odometry_pose)
+            u = None
+        else:
+            u = odometry_increment(prev_pose, item.odometry_pose)
+        prev_pose = item.odometry_pose
+        rec = slam.step(u, item.planes, item.index)
+        rec.timings["extract"] = item.extract_seconds
+        rec.timings["read"] = item.read_seconds
+        records.append(rec)
+        rows.append((item.index, item.timestamp, item.odometry_pose))
+        for d in rec.decisions:
+            d["scan"] = item.index
+        if progress is not None:
+            progress(filter_name, k + 1, total)
+    wall = time.perf_counter() - wall0
+    if slam is None:
+        from ..errors import SigmaslamError
+
+        raise SigmaslamError(f"{description or 'dataset'}: no scans to process")
+    x = np.array([r.x_vehicle for r in records])
+    keys = sorted({key for r in records for key in r.timings})
+    truth = None
+    if ground_truth is not None:
+        truth = np.asarray(ground_truth, dtype=float)[: len(records)]
+        if len(truth) < len(records):
+            truth = None
+    result = RunResult(
+        filter=filter_name,
+        settings=settings.to_dict(),
+        dataset=description,
+        scans=np.array([r[0] for r in rows]),
+        timestamps=np.array([r[1] for r in rows], dtype=float),
+        poses=state_to_pose(x),
+        x_vehicle=x,
+        P_vehicle=np.array([r.P_vehicle for r in records]),
+        odometry=np.array([r[2] for r in rows]),
+        ground_truth=truth,
+        landmarks=slam.landmarks(),
+        plane_map=slam.map,
+        decisions=[d for r in records for d in r.decisions],
+        timings={key: np.array([r.timings.get(key, np.nan) for r in records]) for key in keys},
+        wall_seconds=wall,
+    )
+    result.timings["n_landmarks"] = np.array([r.n_landmarks for r in records], dtype=float)
+    result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
+    result.timings["n_matches"] = np.array([r.n_matches for r in records], dtype=float)
+    if truth is not None:
+        result.metrics = planar_metrics(result)
+    return result
+
+
+def _length(dataset, max_scans: int | None) -> int | None:
+    try:
+        n = len(dataset)
+    except TypeError:
+        return max_scans
+    return n if max_scans is None else min(n, max_scans)
+
+
+def extract_all(dataset, extractor: Callable | None = None, max_scans: int | None = None,
+                progress: Progress | None = None) -> list[ScanPlanes]:
+    """Extract every scan's planes once (a list of small :class:`ScanPlanes`, no points kept)."""
+    total = _length(dataset, max_scans)
+    out = []
+    for k, item in enumerate(extract_sequence(dataset, extractor, max_scans)):
+        out.append(item)
+        if progress is not None:
+            progress("extract", k + 1, total)
+    return out
+
+
+def run_filters(
+    dataset,
+    filters: Iterable[str],
+    *,
+    settings: SlamSettings | None = None,
+    extractor: Callable | None = None,
+    max_scans: int | None = None,
+    ground_truth: Array | None = None,
+    progress: Progress | None = None,
+    description: str = "",
+) -> list[RunResult]:
+    """Run several filters on the same planes: extraction once, then one run per filter.
+
+    Each result's ``wall_seconds`` includes the shared extraction time, so ``scans_per_second`` is
+    end to end for every filter.
+    """
+    if ground_truth is None:
+        ground_truth = dataset_ground_truth(dataset)
+    t0 = time.perf_counter()
+    sequence = extract_all(dataset, extractor, max_scans, progress)
+    t_extract = time.perf_counter() - t0
+    results = []
+    for name in filters:
+        r = run_planar_slam(sequence, name, settings=settings, ground_truth=ground_truth,
+                            progress=progress, description=description)
+        r.wall_seconds += t_extract
+        results.append(r)
+    return results
