@@ -27,9 +27,12 @@ from ..errors import SigmaslamError  # noqa: E402
 #: subcommand name -> (module, attribute, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
+    "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
     "run": ("sigmaslam.cli.run", "run", "Planar-landmark 3D SLAM on a scan dataset (trajectory, map, metrics)."),
     "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
                "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
+    "sim2d": ("sigmaslam.cli.sim2d", "sim2d",
+              "Monte Carlo study of 2D SLAM on the paper's simulator (§4.1)."),
 }
 
 

@@ -1,0 +1,136 @@
+"""``sigmaslam sim2d``: the paper's 2D Monte Carlo study (§4.1) of EKF, UKF, CKF and RSPKF SLAM."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import click
+
+from ..gaussian import RULE_NAMES
+
+_SIM_FLAGS = {
+    "speed": "Vehicle speed V (m/s).",
+    "dt": "Time between controls (s).",
+    "observation_interval": "Time between observations (s); a whole number of control steps.",
+    "wheelbase": "Wheelbase L (m).",
+    "max_steer": "Largest steering angle (deg).",
+    "max_steer_rate": "Largest steering rate (deg/s).",
+    "sigma_speed": "Speed control noise, standard deviation (m/s).",
+    "sigma_steer": "Steering control noise, standard deviation (deg).",
+    "sigma_range": "Range noise, standard deviation (m).",
+    "sigma_bearing": "Bearing noise, standard deviation (deg).",
+    "max_range": "Sensor range (m).",
+    "fov": "Sensor field of view (deg).",
+}
+
+
+def _sim_options(f):
+    for name, help_text in reversed(_SIM_FLAGS.items()):
+        f = click.option(f"--{name.replace('_', '-')}", name, type=float, default=None, help=help_text)(f)
+    return f
+
+
+@click.command()
+@click.option("--filters", default="ekf,ukf,ckf,rspkf", show_default=True,
+              help=f"Comma-separated filters out of {', '.join(RULE_NAMES)}.")
+@click.option("--runs", type=click.IntRange(min=1), default=50, show_default=True, help="Monte Carlo runs.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of all simulated noise.")
+@click.option("--map", "map_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Map file (LANDMARK/WAYPOINT/START lines); default: the built-in map.")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Simulator settings file (TOML or JSON); flags override it.")
+@click.option("--mode", type=click.Choice(["partial", "full"]), default="partial", show_default=True,
+              help="Partial-state (O(n²)) or full-state (the paper's literal form) transforms.")
+@click.option("--association", type=click.Choice(["known", "nn", "jcbb"]), default="known",
+              show_default=True, help="Data association: given ids, nearest neighbour, or JCBB.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes (default: the number of cores).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS|local",
+              help="Run the chunks on a dask.distributed scheduler ('local' starts one on loopback).")
+@click.option("--chunk-size", type=click.IntRange(min=1), default=25, show_default=True,
+              help="Runs per batched chunk (results depend on it for rspkf, not on --workers).")
+@click.option("--loops", type=click.IntRange(min=1), default=None, help="Times the route is driven.")
+@_sim_options
+@click.option("--fresh", is_flag=True, help="Ignore checkpoints of an interrupted run with these settings.")
+@click.option("--no-figures", is_flag=True, help="Skip the figures.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Output folder (replaced atomically when the study finishes).")
+def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file: Path | None, mode: str,
+          association: str, workers: int | None, dask_address: str | None, chunk_size: int,
+          loops: int | None, fresh: bool, no_figures: bool, out: Path, **sim_flags: float | None) -> None:
+    """Monte Carlo study of 2D point-landmark SLAM on the paper's simulator.
+
+    Every filter sees the same simulated noise in run i (common random numbers), so the summary
+    reports paired differences with their own confidence intervals. With known association all
+    runs of a chunk advance as one batched state. Finished chunks are checkpointed next to OUT and
+    an interrupted study resumes where it stopped.
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..errors import ParameterError
+    from ..outputs import atomic_output_dir
+    from ..sim.config import SimConfig, load_config
+    from ..sim.maps import default_map, read_map
+    from ..sim.montecarlo import summarize
+    from ..sim.study import StudySettings, run_study, write_study
+
+    names = [f.strip().lower() for f in filters.split(",") if f.strip()]
+    unknown = [f for f in names if f not in RULE_NAMES]
+    if unknown:
+        raise ParameterError(f"unknown filter(s) {', '.join(unknown)}: choose from {', '.join(RULE_NAMES)}")
+    config = load_config(config_file) if config_file is not None else SimConfig()
+    config = config.replace(loops=loops, **sim_flags)
+    sim_map = read_map(map_file) if map_file is not None else default_map()
+    settings = StudySettings(names, runs, seed, config, sim_map, mode, association, chunk_size)
+    out = out.absolute()
+    checkpoints = out.parent / f".{out.name}.checkpoints"
+    if fresh and checkpoints.exists():
+        shutil.rmtree(checkpoints)
+    n_workers = workers or os.cpu_count() or 1
+
+    err = Console(stderr=True)
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    with Progress(*columns, console=err, transient=False) as progress:
+        bar = progress.add_task(f"sim2d {mode}/{association}", total=runs * len(names))
+        resumed = 0
+
+        def on_chunk(result, from_checkpoint: bool) -> None:
+            nonlocal resumed
+            resumed += len(result.runs) if from_checkpoint else 0
+            progress.advance(bar, len(result.runs))
+
+        path, results = run_study(settings, checkpoints, workers=n_workers, dask=dask_address,
+                                  on_chunk=on_chunk)
+    if resumed:
+        err.print(f"resumed {resumed} finished runs from {checkpoints}")
+    summary = summarize(results)
+    with atomic_output_dir(out) as tmp:
+        write_study(tmp, settings, path, results, summary, figures=not no_figures)
+    shutil.rmtree(checkpoints, ignore_errors=True)
+    _print_summary(summary, out)
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="2D SLAM Monte Carlo summary")
+    for col in ["filter", "runs", "pos. err. mean [m]", "pos. err. max [m]", "heading mean [°]",
+                "NEES avg (3)", "in 95% band", "map err. [m]", "µs / run step"]:
+        table.add_column(col, justify="right" if col != "filter" else "left")
+    for name, e in summary["filters"].items():
+        table.add_row(
+            name, str(e["runs"]), f"{e['position_error']['curve_mean']:.3f}",
+            f"{e['position_error']['curve_max']:.3f}", f"{e['heading_error_deg']['curve_mean']:.3f}",
+            f"{e['nees']['time_average']:.2f}", f"{100 * e['nees']['fraction_inside_95']:.0f}%",
+            f"{e['map_error']['mean']:.3f}", f"{1e6 * e['seconds_per_run_step']:.1f}",
+        )
+    con = Console()
+    con.print(table)
+    for p in summary["paired"]:
+        con.print(p["sentence"])
+    con.print(summary["verdict"])
+    con.print(f"results in {out}")

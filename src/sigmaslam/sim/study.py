@@ -1,0 +1,284 @@
+"""The Monte Carlo study as a resumable job: schedule chunks, checkpoint them, write the results.
+
+:func:`run_study` runs every (filter, chunk) :class:`~.montecarlo.ChunkTask` in-process, on a local
+process pool, or on a Dask cluster, and saves each finished chunk at once to a checkpoint folder
+(one ``.npz`` per chunk, written atomically). A rerun with the same settings loads the finished
+chunks and runs only the rest; because chunks and their random streams depend on the settings
+alone, the result equals an uninterrupted run. Checkpoints live under a folder named by a
+fingerprint of the settings, so a study with other settings never mixes with them.
+
+:func:`write_study` writes ``summary.json``, the per-run results (``runs.csv`` and
+``runs/<filter>.npz``) and the figures into a folder (the CLI passes the temporary folder of
+:func:`~sigmaslam.outputs.atomic_output_dir`). Nothing here prints: progress goes to a callback.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ParameterError, require
+from .config import SimConfig
+from .maps import SimMap
+from .montecarlo import ASSOCIATIONS, MODES, ChunkResult, ChunkTask, merge_chunks, plan_chunks, run_chunk
+from .simulator import TruePath, simulate_path
+
+__all__ = ["StudySettings", "load_checkpoints", "run_study", "write_study"]
+
+#: relative cost of one run step per filter (for scheduling the longest chunks first)
+_COST = {"rspkf": 4.0, "ukf": 1.2, "ckf": 1.2, "ekf": 1.0}
+
+
+@dataclass
+class StudySettings:
+    """What defines a study (and its results): filters, runs, seed, mode, association, sim, map."""
+
+    filters: Sequence[str]
+    runs: int
+    seed: int
+    config: SimConfig
+    sim_map: SimMap
+    mode: str = "partial"
+    association: str = "known"
+    chunk_size: int = 25
+
+    def __post_init__(self) -> None:
+        self.filters = [f.lower() for f in self.filters]
+        if not self.filters or len(set(self.filters)) != len(self.filters):
+            raise ParameterError("give one or more distinct filters")
+        if self.mode not in MODES:
+            raise ParameterError(f"unknown mode {self.mode!r}: choose {' or '.join(MODES)}")
+        if self.association not in ASSOCIATIONS:
+            raise ParameterError(f"unknown association {self.association!r}: choose one of "
+                                 f"{', '.join(ASSOCIATIONS)}")
+        if self.runs < 1 or self.chunk_size < 1:
+            raise ParameterError("runs and chunk size must be at least 1")
+        if len(self.sim_map.landmarks) == 0:
+            raise ParameterError("the map has no landmarks: nothing to do SLAM with")
+
+    def describe(self) -> dict:
+        """A JSON-ready description (what the fingerprint covers)."""
+        return {
+            "filters": list(self.filters), "runs": self.runs, "seed": self.seed, "mode": self.mode,
+            "association": self.association, "chunk_size": self.chunk_size, "sim": self.config.to_dict(),
+            "map": {"name": self.sim_map.name, "start": self.sim_map.start.tolist(),
+                    "waypoints": self.sim_map.waypoints.tolist(),
+                    "landmarks": self.sim_map.landmarks.tolist()},
+        }
+
+    def fingerprint(self, filter_name: str) -> str:
+        """Hash of everything a filter's results depend on (shared by the other filters' settings)."""
+        d = self.describe()
+        d["filters"] = [filter_name]
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def tasks(self, path: TruePath) -> list[ChunkTask]:
+        """All (filter, chunk) tasks of the study."""
+        return [ChunkTask(f, chunk, self.seed, self.config, self.sim_map, path, self.mode, self.association)
+                for f in self.filters for chunk in plan_chunks(self.runs, self.chunk_size)]
+
+
+def _checkpoint(folder: Path, settings: StudySettings, task: ChunkTask) -> Path:
+    return folder / settings.fingerprint(task.filter) / f"{task.key}.npz"
+
+
+def _save(path: Path, result: ChunkResult) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".chunk-", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **result.to_arrays())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _load(path: Path) -> ChunkResult | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return ChunkResult.from_arrays({k: data[k] for k in data.files})
+    except (OSError, ValueError, KeyError):
+        return None  # unreadable or from an older layout: run the chunk again
+
+
+def load_checkpoints(
+    folder: Path, settings: StudySettings, tasks: Sequence[ChunkTask]
+) -> dict[str, ChunkResult]:
+    """Finished chunks found in ``folder`` for these settings, by task key."""
+    found = {}
+    for t in tasks:
+        p = _checkpoint(folder, settings, t)
+        if p.exists():
+            r = _load(p)
+            if r is not None and list(r.runs) == t.runs:
+                found[t.key] = r
+    return found
+
+
+ProgressCallback = Callable[[ChunkResult, bool], None]
+
+
+def run_study(
+    settings: StudySettings,
+    checkpoints: Path | None = None,
+    workers: int = 1,
+    dask: str | None = None,
+    on_chunk: ProgressCallback | None = None,
+) -> tuple[TruePath, dict[str, ChunkResult]]:
+    """Run (or resume) the study; return the true path and the merged results per filter.
+
+    Args:
+        checkpoints: folder for finished chunks (``None``: no checkpointing).
+        workers: processes of the local pool (1: run in this process). With ``dask="local"``, the
+            number of workers of the LocalCluster started on the loopback interface.
+        dask: ``None``, ``"local"`` or the address of a running ``dask.distributed`` scheduler.
+        on_chunk: called with each chunk result and whether it came from a checkpoint.
+    """
+    path = simulate_path(settings.sim_map, settings.config)
+    tasks = settings.tasks(path)
+    done = load_checkpoints(checkpoints, settings, tasks) if checkpoints is not None else {}
+    results: list[ChunkResult] = []
+    for t in tasks:
+        if t.key in done:
+            results.append(done[t.key])
+            if on_chunk:
+                on_chunk(done[t.key], True)
+    todo = sorted((t for t in tasks if t.key not in done),
+                  key=lambda t: -_COST.get(t.filter, 1.0) * len(t.runs))
+
+    def finished(task: ChunkTask, result: ChunkResult) -> None:
+        if checkpoints is not None:
+            _save(_checkpoint(checkpoints, settings, task), result)
+        results.append(result)
+        if on_chunk:
+            on_chunk(result, False)
+
+    if not todo:
+        pass
+    elif dask is not None:
+        _run_dask(todo, dask, workers, finished)
+    elif workers <= 1 or len(todo) == 1:
+        for t in todo:
+            finished(t, run_chunk(t))
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+            futures = {pool.submit(run_chunk, t): t for t in todo}
+            for fut in as_completed(futures):
+                finished(futures[fut], fut.result())
+    merged = merge_chunks(results)
+    return path, {f: merged[f] for f in settings.filters}
+
+
+def _run_dask(todo: Sequence[ChunkTask], address: str, workers: int, finished) -> None:
+    distributed = require("dask.distributed", "dask", "running the Monte Carlo study on Dask")
+    cluster = None
+    if address == "local":
+        cluster = distributed.LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address=None)
+        client = distributed.Client(cluster)
+    else:
+        try:
+            client = distributed.Client(address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    try:
+        futures = {client.submit(run_chunk, t, pure=False, key=f"sigmaslam-{t.key}"): t for t in todo}
+        for fut in distributed.as_completed(futures):
+            finished(futures[fut], fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def _per_run_rows(results: dict[str, ChunkResult]) -> list[dict]:
+    rows = []
+    for name, r in results.items():
+        pe, he, ne = (np.nanmean(a, axis=1) for a in (r.position_error, r.heading_error, r.nees))
+        for b, run in enumerate(r.runs):
+            rows.append({"filter": name, "run": int(run), "position_error_mean": float(pe[b]),
+                         "position_error_final": float(r.position_error[b, -1]),
+                         "heading_error_mean_deg": float(np.degrees(he[b])), "nees_mean": float(ne[b]),
+                         "map_error": float(r.map_error[b])})
+    return rows
+
+
+def write_study(
+    folder: Path, settings: StudySettings, path: TruePath, results: dict[str, ChunkResult], summary: dict,
+    figures: bool = True,
+) -> list[Path]:
+    """Write ``summary.json``, ``runs.csv``, ``runs/<filter>.npz`` and the figures; return the files."""
+    folder = Path(folder)
+    written = []
+    doc = {"settings": settings.describe(), "steps": path.n_steps,
+           "observations": len(path.observation_steps), "route_completed": path.completed, **summary}
+    p = folder / "summary.json"
+    p.write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n", encoding="utf-8")
+    written.append(p)
+    rows = _per_run_rows(results)
+    p = folder / "runs.csv"
+    keys = list(rows[0])
+    p.write_text("\n".join([",".join(keys)] + [",".join(str(r[k]) for k in keys) for r in rows]) + "\n",
+                 encoding="utf-8")
+    written.append(p)
+    (folder / "runs").mkdir(exist_ok=True)
+    for name, r in results.items():
+        p = folder / "runs" / f"{name}.npz"
+        np.savez_compressed(p, **r.to_arrays(), true_path=path.poses)
+        written.append(p)
+    if figures:
+        written += _figures(folder, settings, path, results, summary)
+    return written
+
+
+def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dict[str, ChunkResult],
+             summary: dict) -> list[Path]:
+    from ..eval.plots import plot_error_over_time, plot_nees, plot_planar_map, save_figure
+
+    t = np.arange(path.n_steps + 1) * settings.config.dt
+    written = []
+    curves = {n: np.nanmean(r.position_error, axis=0) for n, r in results.items()}
+    spread = {n: (np.nanpercentile(r.position_error, 10, axis=0),
+                  np.nanpercentile(r.position_error, 90, axis=0)) for n, r in results.items()}
+    M = settings.runs
+    fig = plot_error_over_time(curves, t, spread=spread, xlabel="time [s]",
+                               ylabel="average position error norm [m]",
+                               title=f"Average position error norm over {M} runs (band: 10-90% of runs)")
+    p = folder / "fig1_position_error.png"
+    save_figure(fig, p)
+    written.append(p)
+
+    paths = {"truth": path.poses[:, :2]}
+    est_lm, est_cov = {}, {}
+    for n, r in results.items():
+        paths[n] = r.path[0, :, :2]
+        keep = np.isfinite(r.landmarks[0, :, 0])
+        est_lm[n] = r.landmarks[0, keep]
+        est_cov[n] = r.landmark_cov[0, keep]
+    fig = plot_planar_map(paths, true_landmarks=settings.sim_map.landmarks, estimated_landmarks=est_lm,
+                          landmark_covariances=est_cov, waypoints=settings.sim_map.waypoints,
+                          title="Feature map and estimated paths (run 0)")
+    p = folder / "fig2_map_paths.png"
+    save_figure(fig, p)
+    written.append(p)
+
+    nees = {n: np.nanmean(r.nees, axis=0) for n, r in results.items()}
+    band = tuple(next(iter(summary["filters"].values()))["nees"]["band"])
+    fig = plot_nees(nees, band, 3, t, xlabel="time [s]",
+                    title=f"Vehicle NEES averaged over {M} runs, 95% χ² band")
+    p = folder / "fig3_nees.png"
+    save_figure(fig, p)
+    written.append(p)
+    return written
