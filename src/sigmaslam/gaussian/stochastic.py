@@ -138,13 +138,15 @@ class StochasticIntegration:
         y0 = Y[..., :1, :]
         dev = residual(Y[..., 1:, :], y0) if residual is not None else Y[..., 1:, :] - y0
         SR = wi[..., None] * np.sum(dev.reshape(*lead, N, 2 * n, -1), axis=-2)  # (…, N, k)
-        normV = np.linalg.norm(standard_error(SR), axis=-1)  # (…, N)
-        if self.n_min is None:
+        if self.n_min is None:  # fixed N_max: only V at N = N_max is needed
             n_used = np.full(lead, N)
+            var = np.var(SR, axis=-2, ddof=1) / N if N > 1 else np.full(SR.shape[:-2] + SR.shape[-1:], np.inf)
+            error = np.linalg.norm(var, axis=-1)
         else:
+            normV = np.linalg.norm(standard_error(SR), axis=-1)  # (…, N)
             ok = (normV < self.eps) & (np.arange(1, N + 1) >= self.n_min)
             n_used = np.where(ok.any(axis=-1), np.argmax(ok, axis=-1) + 1, N)
-        error = np.take_along_axis(normV, (n_used - 1)[..., None], axis=-1)[..., 0]
+            error = np.take_along_axis(normV, (n_used - 1)[..., None], axis=-1)[..., 0]
 
         # The kept draws, each weighted 1/N_used, as one weighted point set.
         scale = (np.arange(N) < n_used[..., None]) / n_used[..., None].astype(float)  # (…, N)
