@@ -1,0 +1,1 @@
+"""The self-contained HTML report (:mod:`.html`) and its builders for planar SLAM runs (:mod:`.planar`)."""

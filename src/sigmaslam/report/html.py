@@ -1,0 +1,223 @@
+"""One self-contained HTML report: tables, embedded PNG figures and an offline 3D map viewer.
+
+:class:`Report` holds plain data (numbers, strings, PNG bytes, a scene of polygons and paths);
+:func:`render_report` turns it into a single HTML document with no external resources: figures are
+``data:image/png;base64`` URIs, the viewer (``viewer.js``) and stylesheet (``style.css``) are inlined
+and the scene is inline JSON. Every string that comes from data (dataset names, folder names, settings,
+captions) is HTML-escaped, and the JSON is written so that it cannot close its ``<script>`` element.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["Figure", "Report", "TableRow", "render_report", "safe_json", "write_report"]
+
+
+@dataclass
+class TableRow:
+    """One line of the comparison table (errors in metres and degrees, runtime in ms per scan).
+
+    ``paper_max_position`` is the paper's maximum position error for this filter on the real
+    Hannover data (``None`` when the paper gives none).
+    """
+
+    name: str
+    mean_position: float
+    max_position: float
+    rmse_position: float = float("nan")
+    mean_rotation_deg: float = float("nan")
+    max_rotation_deg: float = float("nan")
+    runtime_ms: float = float("nan")
+    nees: float = float("nan")
+    paper_max_position: float | None = None
+    note: str = ""
+
+
+@dataclass
+class Figure:
+    """A PNG figure with its caption."""
+
+    caption: str
+    png: bytes
+
+
+@dataclass
+class Report:
+    """Everything the report shows.
+
+    Attributes:
+        title, subtitle: headings (subtitle e.g. the dataset).
+        rows: the comparison table; ``baseline`` the name of the row the ratios refer to.
+        figures: PNG figures in order.
+        settings: name → value pairs (shown as a table; nested dicts are flattened with dots).
+        scene: the 3D viewer's data: ``{"planes": [{"id", "polygon": [[x,y,z]..], "normal"}],
+            "trajectories": [{"name", "color", "points": [[x,y,z]..], "dashed"}]}``; ``None`` hides it.
+        paragraphs: free text shown under the table (escaped).
+        verdicts: one-line comparisons (e.g. paired differences), shown as a list (escaped).
+    """
+
+    title: str
+    subtitle: str = ""
+    rows: list[TableRow] = field(default_factory=list)
+    figures: list[Figure] = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+    scene: dict | None = None
+    paragraphs: list[str] = field(default_factory=list)
+    verdicts: list[str] = field(default_factory=list)
+    baseline: str | None = None
+
+
+def safe_json(data) -> str:
+    """JSON text safe inside an HTML ``<script>`` element: ``<``, ``>``, ``&`` and U+2028/9 escaped.
+
+    The escapes are JSON string escapes, so ``JSON.parse`` returns the original strings. NaN and
+    infinities become ``null``.
+    """
+    text = json.dumps(_finite(data), separators=(",", ":"), ensure_ascii=False)
+    for ch, esc in (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"),
+                    ("\u2028", "\\u2028"), ("\u2029", "\\u2029")):
+        text = text.replace(ch, esc)
+    return text
+
+
+def _finite(data):
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {str(k): _finite(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_finite(v) for v in data]
+    if hasattr(data, "tolist"):
+        return _finite(data.tolist())
+    return data
+
+
+def _e(value) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _num(v: float | None, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return f"{v:.{digits}g}" if abs(v) < 10 ** digits else f"{v:.0f}"
+
+
+def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
+    out: list[tuple[str, object]] = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out += _flatten(v, key + ".")
+        else:
+            out.append((key, v))
+    return out
+
+
+def _asset(name: str) -> str:
+    return resources.files("sigmaslam.report").joinpath(name).read_text(encoding="utf-8")
+
+
+def _table(rows: list[TableRow], baseline: str | None) -> str:
+    base = next((r for r in rows if r.name == baseline), None)
+    has_paper = any(r.paper_max_position is not None for r in rows)
+    head = ["filter", "mean position error [m]", "max position error [m]", "RMSE [m]",
+            "mean rotation error [°]", "max rotation error [°]", "filter time per scan [ms]", "NEES"]
+    if base is not None:
+        head.insert(3, f"max vs {base.name}")
+    if has_paper:
+        head.append("paper: max position error [m] (real Hannover set)")
+    lines = ["<table class='results'><thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head)
+             + "</tr></thead><tbody>"]
+    best = min((r.max_position for r in rows if math.isfinite(r.max_position) and r.name != baseline),
+               default=None)
+    for r in rows:
+        cls = " class='best'" if best is not None and r.max_position == best and r.name != baseline else ""
+        note = f" <small>{_e(r.note)}</small>" if r.note else ""
+        cells = [f"<th scope='row'>{_e(r.name)}{note}</th>",
+                 f"<td>{_num(r.mean_position)}</td>", f"<td{cls}>{_num(r.max_position)}</td>"]
+        if base is not None:
+            ratio = r.max_position / base.max_position if base.max_position else float("nan")
+            cells.append(f"<td>{_num(ratio, 2)}×</td>")
+        cells += [f"<td>{_num(r.rmse_position)}</td>", f"<td>{_num(r.mean_rotation_deg)}</td>",
+                  f"<td>{_num(r.max_rotation_deg)}</td>", f"<td>{_num(r.runtime_ms)}</td>",
+                  f"<td>{_num(r.nees)}</td>"]
+        if has_paper:
+            cells.append(f"<td>{'≈ ' + _num(r.paper_max_position, 2) if r.paper_max_position else '–'}</td>")
+        lines.append("<tr>" + "".join(cells) + "</tr>")
+    lines.append("</tbody></table>")
+    return "\n".join(lines)
+
+
+def render_report(report: Report) -> str:
+    """The complete HTML document of ``report`` (a string; see :func:`write_report`)."""
+    parts = [
+        "<!DOCTYPE html>",
+        "<html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
+        # no network: only inline styles, scripts and data: images
+        "<meta http-equiv='Content-Security-Policy' content=\"default-src 'none'; "
+        "img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'\">",
+        f"<title>{_e(report.title)}</title>",
+        f"<style>{_asset('style.css')}</style>",
+        "</head><body><main>",
+        f"<h1>{_e(report.title)}</h1>",
+    ]
+    if report.subtitle:
+        parts.append(f"<p class='subtitle'>{_e(report.subtitle)}</p>")
+    stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    parts.append(f"<p class='stamp'>Generated by sigmaslam on {_e(stamp)}.</p>")
+    if report.rows:
+        parts += ["<section><h2>Comparison</h2>", _table(report.rows, report.baseline)]
+        parts += [f"<p>{_e(p)}</p>" for p in report.paragraphs]
+        if report.verdicts:
+            parts.append("<ul class='verdicts'>" + "".join(f"<li>{_e(v)}</li>" for v in report.verdicts)
+                         + "</ul>")
+        parts.append("</section>")
+    elif report.paragraphs:
+        parts += [f"<p>{_e(p)}</p>" for p in report.paragraphs]
+    if report.scene is not None:
+        viewer = _asset("viewer.js").replace("</", "<\\/")  # cannot end the script element early
+        n_planes = len(report.scene.get("planes", []))
+        parts += [
+            "<section><h2>3D map</h2>",
+            f"<p class='hint'>{n_planes} plane landmarks with the estimated and true paths. Drag to rotate, "
+            "wheel to zoom, shift-drag (or right-drag) to pan, double-click to reset.</p>",
+            "<div class='viewer'><canvas id='map3d' aria-label='3D map'></canvas>"
+            "<div id='map3d-layers' class='layers'></div></div>",
+            f"<script type='application/json' id='scene-data'>{safe_json(report.scene)}</script>",
+            f"<script>{viewer}</script>",
+            "</section>",
+        ]
+    if report.figures:
+        parts.append("<section><h2>Figures</h2>")
+        for fig in report.figures:
+            data = base64.b64encode(fig.png).decode("ascii")
+            parts.append(f"<figure><img alt='{_e(fig.caption)}' src='data:image/png;base64,{data}'>"
+                         f"<figcaption>{_e(fig.caption)}</figcaption></figure>")
+        parts.append("</section>")
+    if report.settings:
+        rows = "".join(f"<tr><th scope='row'>{_e(k)}</th><td>{_e(v)}</td></tr>"
+                       for k, v in _flatten(report.settings))
+        parts += ["<section><h2>Settings</h2>", f"<table class='settings'><tbody>{rows}</tbody></table>",
+                  "</section>"]
+    parts += ["</main></body></html>", ""]
+    return "\n".join(parts)
+
+
+def write_report(path: str | os.PathLike[str], report: Report) -> Path:
+    """Write the report to ``path`` (via a temporary file, renamed at the end) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(render_report(report), encoding="utf-8")
+    os.replace(tmp, path)
+    return path

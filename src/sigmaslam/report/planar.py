@@ -1,0 +1,196 @@
+"""The planar SLAM report: a comparison folder of ``sigmaslam run --filters ...`` → one HTML page.
+
+:func:`planar_report` reads the folder written by :func:`sigmaslam.pipeline.write_comparison`::
+
+    DIR/comparison.json                        rows (one per filter) and the paper's numbers
+    DIR/<filter>/run.json, metrics.json        settings, summary, per-scan errors
+    DIR/<filter>/map.json                      planes with hulls (world frame)
+    DIR/<filter>/trajectory.tum, groundtruth.tum, odometry.tum
+    DIR/fig*.png, DIR/<filter>/fig5_map.png    figures
+
+and builds a :class:`~sigmaslam.report.html.Report`: the comparison table (mean and max position
+error, RMSE, rotation error, filter time per scan, NEES) with the odometry-only baseline and the
+paper's maxima on the real Hannover data beside it, the figures, the settings and the 3D scene
+(the map of one filter, RSPKF by default, with every estimated path, the odometry and the truth).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..eval.plots import color_for
+from .html import Figure, Report, TableRow
+
+__all__ = ["PAPER_MAX_POSITION_M", "planar_report", "scene_from_folder"]
+
+#: the paper's maximum position error norm on the real Hannover set (§4.2, read off its text)
+PAPER_MAX_POSITION_M = {"ukf": 6.5, "ckf": 6.5, "rspkf": 4.0}
+
+FILTER_ORDER = ("ekf", "ukf", "ckf", "rspkf")
+
+_FIGURES = [
+    ("fig6_position_error.png", "Position error norm over scans, one line per filter, with the odometry-only "
+                                "baseline (the paper's Fig. 6)."),
+    ("fig7_rotation_error.png", "Rotation error norm over scans (the paper's Fig. 7)."),
+    ("fig3_odometry_error.png", "Odometry error per scan against ground truth, translation and rotation, "
+                                "with histograms: its bias and non-Gaussian spread (the paper's Fig. 3)."),
+]
+
+
+def _load_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "missing (not a sigmaslam run folder?)") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
+
+
+def _positions(path: Path) -> list[list[float]] | None:
+    if not path.exists():
+        return None
+    from ..datasets.trajectory import read_tum
+
+    _, poses = read_tum(path)
+    return np.round(poses[:, :3, 3], 3).tolist()
+
+
+def _f(v) -> float:
+    return float(v) if isinstance(v, int | float) and v is not None else float("nan")
+
+
+def scene_from_folder(folder: Path, map_filter: str | None = None, max_planes: int = 2000) -> dict:
+    """The 3D viewer's scene: planes of ``map_filter``'s map and all paths of the comparison folder."""
+    filters = _filters(folder)
+    if map_filter is None:
+        map_filter = "rspkf" if "rspkf" in filters else filters[0]
+    planes = []
+    mp = folder / map_filter / "map.json"
+    if mp.exists():
+        for row in _load_json(mp).get("planes", [])[:max_planes]:
+            hull = row.get("hull")
+            if hull and len(hull) >= 3:
+                planes.append({"id": str(row.get("id", "")), "normal": np.round(row["normal"], 4).tolist(),
+                               "polygon": np.round(np.asarray(hull, dtype=float), 3).tolist()})
+    trajectories = []
+    first = folder / filters[0]
+    truth = _positions(first / "groundtruth.tum")
+    if truth is not None:
+        trajectories.append({"name": "ground truth", "color": "#ff8c00", "points": truth, "dashed": False})
+    odo = _positions(first / "odometry.tum")
+    if odo is not None:
+        trajectories.append({"name": "odometry only", "color": color_for("odometry"), "points": odo,
+                             "dashed": True})
+    for i, name in enumerate(filters):
+        pts = _positions(folder / name / "trajectory.tum")
+        if pts is not None:
+            trajectories.append({"name": name.upper(), "color": color_for(name, i), "points": pts,
+                                 "dashed": False})
+    return {"planes": planes, "trajectories": trajectories, "map_filter": map_filter}
+
+
+def _filters(folder: Path) -> list[str]:
+    comp = _load_json(folder / "comparison.json")
+    names = [str(r["filter"]) for r in comp.get("rows", []) if (folder / str(r["filter"])).is_dir()]
+    if not names:
+        raise InputError(folder / "comparison.json", "lists no filter with a run folder")
+    return sorted(names, key=lambda n: (FILTER_ORDER.index(n) if n in FILTER_ORDER else 99, n))
+
+
+def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM with four Gaussian filters",
+                  extra_settings: dict | None = None, notes: list[str] | None = None) -> Report:
+    """Build the report of a comparison folder (see the module docstring)."""
+    folder = Path(folder)
+    comp = _load_json(folder / "comparison.json")
+    filters = _filters(folder)
+    rows_by_name = {str(r["filter"]): r for r in comp.get("rows", [])}
+    dataset = str(comp.get("dataset", "")) or folder.name
+    table: list[TableRow] = []
+    for name in filters:
+        r = rows_by_name[name]
+        table.append(TableRow(
+            name=name.upper(),
+            mean_position=_f(r.get("position_mean_m")),
+            max_position=_f(r.get("position_max_m")),
+            rmse_position=_f(r.get("position_rmse_m")),
+            mean_rotation_deg=_f(r.get("rotation_mean_deg")),
+            max_rotation_deg=_f(r.get("rotation_max_deg")),
+            runtime_ms=_f(r.get("filter_ms_per_scan")),
+            nees=_f(r.get("nees_mean")),
+            paper_max_position=PAPER_MAX_POSITION_M.get(name),
+        ))
+    first = rows_by_name[filters[0]]
+    baseline = None
+    if "odometry_position_max_m" in first:
+        odo_rot = _odometry_rotation(folder / filters[0] / "metrics.json")
+        table.append(TableRow(name="odometry only", mean_position=_f(first.get("odometry_position_mean_m")),
+                              max_position=_f(first.get("odometry_position_max_m")),
+                              rmse_position=odo_rot.get("rmse_position", float("nan")),
+                              mean_rotation_deg=odo_rot.get("mean_deg", float("nan")),
+                              max_rotation_deg=odo_rot.get("max_deg", float("nan")),
+                              note="baseline"))
+        baseline = "odometry only"
+    run = _load_json(folder / filters[0] / "run.json")
+    settings: dict = {"dataset": dataset, "filters": ", ".join(filters), "scans": first.get("n_scans"),
+                      **(extra_settings or {}), "slam": run.get("settings", {})}
+    report = Report(title=title, subtitle=f"Dataset: {dataset}", rows=table, settings=settings,
+                    baseline=baseline)
+    report.paragraphs.append(
+        "Errors are the position error norm ‖p̂ − p‖ and the rotation error norm ∠(R̂ᵀR) per scan against "
+        "ground truth, without alignment (the estimate starts at the first pose and stays in the "
+        "dataset's world frame). Filter time per scan excludes plane extraction. NEES is the time "
+        "average of the 6-DoF pose NEES (6 for a consistent filter). The paper's column is its maximum "
+        "position error on the real Hannover campus data (468 scans), not on this dataset.")
+    report.verdicts += _verdicts(rows_by_name, filters)
+    report.paragraphs += list(notes or [])
+    for name, caption in _FIGURES:
+        p = folder / name
+        if p.exists():
+            report.figures.append(Figure(caption, p.read_bytes()))
+    map_filter = "rspkf" if "rspkf" in filters else filters[0]
+    fig5 = folder / map_filter / "fig5_map.png"
+    if fig5.exists():
+        caption = (f"Planar map and paths of {map_filter.upper()}: estimated path with 2σ position "
+                   "ellipses, ground truth and odometry (the paper's Fig. 5).")
+        report.figures.insert(0, Figure(caption, fig5.read_bytes()))
+    report.scene = scene_from_folder(folder, map_filter)
+    return report
+
+
+def _odometry_rotation(metrics_path: Path) -> dict:
+    if not metrics_path.exists():
+        return {}
+    m = _load_json(metrics_path)
+    rot = m.get("odometry_rotation_error", {})
+    pos = m.get("odometry_position_error", {})
+    out = {"rmse_position": _f(pos.get("rmse"))}
+    if "mean" in rot:
+        out["mean_deg"] = math.degrees(_f(rot["mean"]))
+        out["max_deg"] = math.degrees(_f(rot["max"]))
+    return out
+
+
+def _verdicts(rows: dict[str, dict], filters: list[str]) -> list[str]:
+    """Plain statements: does RSPKF have a lower max / mean position error than UKF and CKF here?"""
+    out = []
+    if "rspkf" not in rows:
+        return out
+    r = rows["rspkf"]
+    for other in ("ukf", "ckf"):
+        if other not in rows or "position_max_m" not in r or "position_max_m" not in rows[other]:
+            continue
+        o = rows[other]
+        for key, label in (("position_max_m", "maximum"), ("position_mean_m", "mean")):
+            a, b = _f(r.get(key)), _f(o.get(key))
+            if not (math.isfinite(a) and math.isfinite(b)):
+                continue
+            rel = (a - b) / b if b else float("nan")
+            word = "lower" if a < b else ("higher" if a > b else "equal")
+            out.append(f"RSPKF {label} position error {a:.3f} m vs {other.upper()} {b:.3f} m: {word} "
+                       f"({100 * rel:+.1f}%) on this run (one dataset, one seed).")
+    return out
