@@ -2,8 +2,9 @@
 
 The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectorized over points):
 
-1. **neighbourhoods**: a ``w × w`` grid window when the scan is organized (scanner order), else the
-   K nearest points (kd-tree);
+1. **neighbourhoods**: a ``w × w`` grid window when the scan is organized (scanner order), widened
+   (``w``, ``2w−1``, ``4w−3``) where the points are so dense that the small window cannot fix a
+   normal, else the K nearest points (kd-tree);
 2. **local planes**: batched PCA of every neighbourhood gives a local normal and residual rms; the
    noise scale σ̂ is :attr:`PlaneParams.point_noise` or a low quantile of the local rms;
 3. **region growing** as connected components of the graph whose edges join neighbouring planar
@@ -67,7 +68,10 @@ class PlaneParams:
     lie on planes), made non-decreasing with range and interpolated.
 
     Attributes:
-        window: organized scans: side of the grid window for local normals (odd).
+        window: organized scans: side of the grid window for local normals (odd); where the
+            normal's angular uncertainty ``σ̂ / sqrt(λ1)`` exceeds ``max_normal_error`` the
+            window is widened to ``2w − 1`` and ``4w − 3`` (close to the sensor, points are dense).
+        max_normal_error: largest acceptable local normal uncertainty (degrees) before widening.
         k_neighbours: unorganized clouds: neighbours per point for local normals.
         max_neighbour_distance: unorganized clouds: farthest neighbour considered.
         point_noise: σ̂ at zero range in metres, or None to estimate σ̂(r) from the scan.
@@ -94,6 +98,7 @@ class PlaneParams:
     """
 
     window: int = 5
+    max_normal_error: float = 3.0
     k_neighbours: int = 16
     max_neighbour_distance: float = 1.5
     point_noise: float | None = None
@@ -174,6 +179,26 @@ def segment_noise(sigma: Array, labels: IntArray, n_labels: int) -> Array:
     pos = labels >= 0
     count = np.maximum(np.bincount(labels[pos], minlength=n_labels), 1)
     return np.sqrt(np.bincount(labels[pos], sigma[pos] ** 2, minlength=n_labels) / count)
+
+
+def widen_dense_windows(
+    points: Array, index: IntArray, local: LocalPlanes, sigma: Array, params: PlaneParams,
+) -> LocalPlanes:
+    """Replace the local plane by a wider window's where the normal is too uncertain.
+
+    The angular uncertainty of a local normal is about ``σ̂ / sqrt(λ1)`` (DESIGN.md §4 with the
+    window's scatter); where it exceeds ``max_normal_error`` the window grows to ``2w − 1``, then
+    ``4w − 3`` grid cells.
+    """
+    limit = np.tan(np.radians(params.max_normal_error))
+    for window in (2 * params.window - 1, 4 * params.window - 3):
+        weak = sigma > limit * np.sqrt(local.eigenvalues[:, 1])
+        if not np.any(weak):
+            break
+        wide = grid_local_planes(points, index, window)
+        for name in ("normal", "mean", "rms", "eigenvalues", "count"):
+            getattr(local, name)[weak] = getattr(wide, name)[weak]
+    return local
 
 
 def planar_points(local: LocalPlanes, sigma: Array, params: PlaneParams) -> NDArray[np.bool_]:
@@ -466,6 +491,8 @@ def extract_planes(
         index = grid_index(len(p), tuple(grid_shape), None if valid is None else np.asarray(valid))
         neighbours = grid_neighbourhoods(index, 3)
         local = grid_local_planes(p, index, params.window)                 # step 2
+        sigma = noise_scale(p, local, params, params.window**2)
+        local = widen_dense_windows(p, index, local, sigma, params)
         ei, ej = grid_edges(index)
         full = params.window**2
     else:
@@ -477,7 +504,8 @@ def extract_planes(
         ei, ej = ei[keep], ej[keep]
         full = params.k_neighbours
         local = local_planes(p, neighbours)                                 # step 2
-    sigma = noise_scale(p, local, params, full)
+    if grid_shape is None:
+        sigma = noise_scale(p, local, params, full)
     planar = planar_points(local, sigma, params)
     i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)          # step 3
     graph = adjacency(len(p), i, j)
