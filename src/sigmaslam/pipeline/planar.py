@@ -68,6 +68,17 @@ class NoiseSettings:
     distance_floor: float = 0.02
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
 
+    @classmethod
+    def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:
+        """Settings whose ``odometry_sigma`` is the root-mean-square per-step odometry error
+        ``√mean((u_odometry − u_true)²)`` of a calibration sequence (bias and spread together), with
+        ``odometry_scale`` zero. Use a sequence other than the one evaluated."""
+        from .metrics import odometry_errors
+
+        e = odometry_errors(np.asarray(odometry, float), np.asarray(truth, float))
+        rms = np.sqrt(np.mean(e**2, axis=0))
+        return cls(odometry_sigma=tuple(float(v) for v in rms), odometry_scale=(0.0,) * 6, **overrides)
+
     def odometry_covariance(self, u: Array) -> Array:
         """``Q`` of one odometry step ``u`` (6×6 diagonal)."""
         step = float(np.linalg.norm(np.asarray(u)[:3]))
@@ -198,14 +209,14 @@ class PlanarSlam:
 
     def candidates(self) -> list[int]:
         """Landmarks whose extent comes within ``sensor_range`` of the vehicle's position."""
+        ids = self.state.landmark_ids
+        if not ids:
+            return []
         p = self.state.x[:3]
-        out = []
-        for lid in self.state.landmark_ids:
-            ext = self.map.extents[lid]
-            radius = float(np.max(np.linalg.norm(ext.hull - ext.centroid, axis=1))) if len(ext.hull) else 0.0
-            if np.linalg.norm(ext.centroid - p) - radius <= self.settings.sensor_range:
-                out.append(lid)
-        return out
+        centres = np.array([self.map.extents[lid].centroid for lid in ids])
+        radii = np.array([self.map.extents[lid].radius for lid in ids])
+        near = np.linalg.norm(centres - p, axis=1) - radii <= self.settings.sensor_range
+        return [lid for lid, ok in zip(ids, near) if ok]
 
     def associate(self, planes: list, z: Array, R: Array) -> Association:
         """χ² gate on the predicted plane observations, extent test, one measurement per landmark."""

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from .plane_map import PlaneMap, convex_polygon, plane_coordinates, polygon_distance
+from .plane_map import PlaneMap, convex_polygon, polygon_distance
 from .planes import tangent_basis, transfer_extent
 
 Array = NDArray[np.float64]
@@ -127,17 +127,17 @@ def extent_overlap(
     Returns ``(passed, ellipse_value, hull_distance)`` where ``ellipse_value ≤ 1`` means the
     centroid lies in the grown scatter ellipse and ``hull_distance`` is in metres.
     """
-    G = plane_coordinates(landmark_extent.centroid, plane)
-    g = plane_coordinates(centroid_w, plane)
     Bt = tangent_basis(plane[:3])
+    G = landmark_extent.centroid @ Bt
+    g = np.asarray(centroid_w) @ Bt
     C2 = Bt.T @ landmark_extent.scatter @ Bt
     lam, E = np.linalg.eigh(0.5 * (C2 + C2.T))
     semi = np.sqrt(3.0 * np.maximum(lam, 0.0)) + margin
     ellipse = float(np.sum(((E.T @ (g - G)) / semi) ** 2))
     if ellipse <= 1.0:
         return True, ellipse, float("nan")
-    P = convex_polygon(plane_coordinates(landmark_extent.hull, plane))
-    Q = convex_polygon(plane_coordinates(hull_w, plane))
+    P = convex_polygon(landmark_extent.hull @ Bt)
+    Q = convex_polygon(np.asarray(hull_w) @ Bt)
     dist = polygon_distance(P, Q)
     return dist <= margin, ellipse, dist
 

@@ -40,6 +40,13 @@ class LandmarkExtent:
     last_scan: int
     n_observations: int = 1
 
+    @property
+    def radius(self) -> float:
+        """Largest distance from the centroid to a hull vertex (m): a bound of the extent."""
+        if len(self.hull) == 0:
+            return 0.0
+        return float(np.sqrt(np.max(np.sum((self.hull - self.centroid) ** 2, axis=1))))
+
     def to_dict(self) -> dict:
         return {
             "centroid": self.centroid.tolist(),

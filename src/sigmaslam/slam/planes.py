@@ -82,11 +82,15 @@ def tangent_basis(n: ArrayLike) -> Array:
     the horizontal direction along the wall, for a floor the world x axis.
     """
     n = np.asarray(n, dtype=float)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    helper = np.where(np.abs(n[..., 2:3]) < 0.9, _EZ, _EX)
-    t1 = np.cross(helper, n)
-    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    t2 = np.cross(n, t1)
+    n = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    use_z = np.abs(nz) < 0.9
+    zero = np.zeros_like(nx)
+    # t1 = e_z × n (or e_x × n near the poles), written out: np.cross is slow on tiny arrays
+    t1 = np.where(use_z[..., None], np.stack([-ny, nx, zero], axis=-1), np.stack([zero, -nz, ny], axis=-1))
+    t1 = t1 / np.sqrt(np.sum(t1 * t1, axis=-1, keepdims=True))
+    ax, ay, az = t1[..., 0], t1[..., 1], t1[..., 2]
+    t2 = np.stack([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax], axis=-1)
     return np.stack([t1, t2], axis=-1)
 
 

@@ -1,0 +1,84 @@
+"""Benchmark ``planar3d``: planar SLAM time per scan by filter and mode, and end-to-end scans/s.
+
+On a synthetic campus sequence generated into a temporary folder:
+
+1. **filter time per scan** (predict + associate + update + augment; planes extracted once and
+   shared) for EKF, UKF, CKF and RSPKF (N_max = 10), in partial mode over the whole sequence and in
+   partial and full mode over its first scans, with the ratio to EKF partial;
+2. **end to end**: ``run_planar_slam`` streaming the uos folder (read, extract, filter) with RSPKF,
+   in scans per second (the target is ≥ 30 scans/s on 2 cores).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+FILTERS = ("ekf", "ukf", "ckf", "rspkf")
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run(quick: bool = False) -> str:
+    """Run the benchmark and return Markdown tables (ratios against EKF partial)."""
+    from ..datasets.campus import generate_campus
+    from ..datasets.uos import UosDataset
+    from ..pipeline import SlamSettings, run_planar_slam
+    from ..pipeline.run import extract_all
+
+    n_scans = 40 if quick else 200
+    n_full = 20 if quick else 60
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "campus"
+        generate_campus(folder, n_scans=n_scans, seed=0)
+        ds = UosDataset(folder)
+        truth = ds.ground_truth
+        t0 = time.perf_counter()
+        sequence = extract_all(ds)
+        t_extract = (time.perf_counter() - t0) / len(sequence)
+
+        rows = []
+        base = None
+        runs: dict[tuple[str, str, int], dict] = {}
+        for mode, count in (("partial", n_scans), ("partial", n_full), ("full", n_full)):
+            for name in FILTERS:
+                r = run_planar_slam(sequence[:count], name, settings=SlamSettings(mode=mode),
+                                    ground_truth=truth)
+                f = r.timings["filter"]
+                runs[(name, mode, count)] = {"mean": float(np.mean(f)), "max": float(np.max(f)),
+                                             "landmarks": len(r.landmarks),
+                                             "pos_max": r.metrics.get("position_error", {}).get("max")}
+        for mode, count in (("partial", n_scans), ("partial", n_full), ("full", n_full)):
+            base = runs[("ekf", "partial", count)]["mean"]
+            for name in FILTERS:
+                v = runs[(name, mode, count)]
+                pos = "–" if v["pos_max"] is None else f"{v['pos_max']:.3f}"
+                rows.append([name, mode, str(count), str(v["landmarks"]), f"{v['mean'] * 1e3:.1f}",
+                             f"{v['max'] * 1e3:.1f}", f"{v['mean'] / base:.2f}", pos])
+        table1 = _table(["filter", "mode", "scans", "planes at end", "filter ms/scan (mean)", "max ms",
+                         "× EKF partial (same scans)", "max pos. err [m]"], rows)
+
+        # end to end, streaming the folder (read + extract + filter), RSPKF N_max = 10
+        e2e = []
+        for name in ("rspkf", "ekf"):
+            t0 = time.perf_counter()
+            r = run_planar_slam(ds, name, settings=SlamSettings(n_max=10))
+            wall = time.perf_counter() - t0
+            tm = r.timings
+            e2e.append([name, str(len(r.scans)), f"{np.mean(tm['read']) * 1e3:.1f}",
+                        f"{np.mean(tm['extract']) * 1e3:.1f}", f"{np.mean(tm['filter']) * 1e3:.1f}",
+                        f"{len(r.scans) / wall:.1f}"])
+        table2 = _table(["filter", "scans", "read ms/scan", "extract ms/scan", "filter ms/scan",
+                         "scans/s end to end"], e2e)
+    return (f"### planar3d: planar SLAM on the synthetic campus ({n_scans} scans, seed 0)\n\n"
+            f"Filter time per scan (planes extracted once, {t_extract * 1e3:.1f} ms/scan; full mode "
+            f"compared on the first {n_full} scans):\n\n{table1}\n\n"
+            f"End to end (`run_planar_slam` streaming the uos folder; target ≥ 30 scans/s with "
+            f"RSPKF):\n\n{table2}\n")
