@@ -10,6 +10,7 @@ import click
 #: benchmark name -> module under sigmaslam.benchmarks
 BENCHMARKS: dict[str, str] = {
     "filters": "filters",
+    "planar3d": "planar3d",
 }
 
 
