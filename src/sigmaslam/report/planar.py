@@ -81,7 +81,8 @@ def scene_from_folder(folder: Path, map_filter: str | None = None, max_planes: i
     first = folder / filters[0]
     truth = _positions(first / "groundtruth.tum")
     if truth is not None:
-        trajectories.append({"name": "ground truth", "color": "#ff8c00", "points": truth, "dashed": False})
+        trajectories.append({"name": "ground truth", "color": color_for("truth"), "points": truth,
+                             "dashed": False})
     odo = _positions(first / "odometry.tum")
     if odo is not None:
         trajectories.append({"name": "odometry only", "color": color_for("odometry"), "points": odo,
