@@ -33,6 +33,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
     "sim2d": ("sigmaslam.cli.sim2d", "sim2d",
               "Monte Carlo study of 2D SLAM on the paper's simulator (§4.1)."),
+    "synth": ("sigmaslam.cli.synth", "synth",
+              "Write the synthetic campus: uos scans, ground truth, world.json."),
 }
 
 
