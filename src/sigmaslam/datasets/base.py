@@ -8,12 +8,47 @@ iteration), so a 468-scan set never sits in memory at once. Subclasses implement
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import ParameterError
 from .scan import Scan
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class ScanPoints:
+    """The points of one scan file after conversion and range filtering.
+
+    Attributes:
+        points: ``(N, 3)`` kept points in metres, right-handed, in file order.
+        grid_shape: ``(rows, cols)`` of the file's organized grid (rows = sweeps), or ``None``.
+        valid: ``(rows * cols,)`` mask of the grid cells kept (``None`` when unorganized).
+        reflectance: ``(N,)`` fourth column when the file has one, else ``None``.
+    """
+
+    points: Array
+    grid_shape: tuple[int, int] | None
+    valid: NDArray[np.bool_] | None
+    reflectance: Array | None = None
+
+
+def check_range_limits(min_range: float, max_range: float) -> None:
+    """Raise :class:`ParameterError` unless ``0 <= min_range < max_range``."""
+    if not 0.0 <= min_range < max_range:
+        raise ParameterError(f"need 0 <= min_range < max_range, got {min_range} and {max_range}")
+
+
+def range_mask(points: Array, min_range: float, max_range: float) -> NDArray[np.bool_]:
+    """Which points are finite, not at the origin and within ``[min_range, max_range]`` metres."""
+    check_range_limits(min_range, max_range)
+    with np.errstate(invalid="ignore"):
+        r = np.linalg.norm(points, axis=1)
+        return np.isfinite(r) & (r > 0.0) & (r >= min_range) & (r <= max_range)
 
 
 class ScanDataset:

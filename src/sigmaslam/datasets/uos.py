@@ -19,16 +19,15 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import InputError, ParameterError
+from ..errors import InputError
 from ..geometry import UOS_TO_RH, make_pose, matrix_to_xyz_euler, xyz_euler_to_matrix
-from .base import ScanDataset
+from .base import ScanDataset, ScanPoints, check_range_limits, range_mask
 from .grid import detect_grid
 from .scan import Scan
 from .text import format_fixed, read_numeric_table
@@ -86,23 +85,6 @@ def pose_to_uos(T: ArrayLike) -> tuple[Array, Array]:
     return T_lh[..., :3, 3], np.rad2deg(matrix_to_xyz_euler(T_lh[..., :3, :3]))
 
 
-@dataclass
-class ScanPoints:
-    """The points of one ``.3d`` file after conversion and range filtering.
-
-    Attributes:
-        points: ``(N, 3)`` kept points in metres, right-handed, in file order.
-        grid_shape: ``(rows, cols)`` of the file's organized grid (rows = sweeps), or ``None``.
-        valid: ``(rows * cols,)`` mask of the grid cells kept (``None`` when unorganized).
-        reflectance: ``(N,)`` fourth column when the file has one, else ``None``.
-    """
-
-    points: Array
-    grid_shape: tuple[int, int] | None
-    valid: NDArray[np.bool_] | None
-    reflectance: Array | None = None
-
-
 def read_points(path: str | os.PathLike[str], min_range: float = MIN_RANGE, max_range: float = MAX_RANGE,
                 grid_shape: tuple[int, int] | str | None = _AUTO) -> ScanPoints:
     """Read a ``scanNNN.3d`` file: points in metres, right-handed, range-filtered.
@@ -117,8 +99,6 @@ def read_points(path: str | os.PathLike[str], min_range: float = MIN_RANGE, max_
     Raises:
         InputError: for a malformed line (``path:line: message``) or a grid that does not fit.
     """
-    if not 0.0 <= min_range < max_range:
-        raise ParameterError(f"need 0 <= min_range < max_range, got {min_range} and {max_range}")
     table = read_numeric_table(path, {3, 4})
     raw = points_from_uos(table[:, :3])
     if grid_shape == _AUTO:
@@ -130,8 +110,7 @@ def read_points(path: str | os.PathLike[str], min_range: float = MIN_RANGE, max_
         if grid[0] * grid[1] != raw.shape[0]:
             raise InputError(path, f"{raw.shape[0]} points do not form the declared "
                                    f"{grid[0]}×{grid[1]} grid")
-    r = np.linalg.norm(raw, axis=1)
-    keep = (r >= min_range) & (r <= max_range)
+    keep = range_mask(raw, min_range, max_range)
     refl = table[keep, 3].copy() if table.shape[1] == 4 else None
     return ScanPoints(raw[keep], grid, keep if grid is not None else None, refl)
 
@@ -261,6 +240,7 @@ class UosDataset(ScanDataset):
         self.metadata = meta
         self.min_range = float(meta.get("min_range", MIN_RANGE) if min_range is None else min_range)
         self.max_range = float(meta.get("max_range", MAX_RANGE) if max_range is None else max_range)
+        check_range_limits(self.min_range, self.max_range)
         if grid_shape == _AUTO and "grid_shape" in meta:
             grid_shape = tuple(int(v) for v in meta["grid_shape"])
         self.grid_shape = grid_shape

@@ -1,0 +1,255 @@
+"""Point files of other tools: ``.npy``, ``.ply`` (ascii, binary), ``.pcd`` (ascii, binary), ``.xyz``.
+
+Points are taken as they are, in metres, in the sensor's right-handed frame (the convention of
+these formats in robotics); no unit or handedness conversion. Organized clouds keep their grid:
+a PCD with ``HEIGHT > 1`` or an ``.npy`` array of shape ``(H, W, 3)``, where non-finite points
+mark grid cells without a return. ``np.load`` never unpickles (``allow_pickle=False``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import InputError
+from .base import ScanPoints, range_mask
+from .text import read_numeric_table, read_text
+
+Array = NDArray[np.float64]
+
+#: file suffixes this module reads
+POINT_SUFFIXES = (".npy", ".ply", ".pcd", ".xyz")
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def _finish(path, xyz: Array, grid: tuple[int, int] | None, intensity: Array | None,
+            min_range: float, max_range: float) -> ScanPoints:
+    xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+    keep = range_mask(xyz, min_range, max_range)
+    return ScanPoints(xyz[keep], grid, keep if grid is not None else None,
+                      None if intensity is None else np.asarray(intensity, dtype=float)[keep])
+
+
+def _read_npy(path: Path) -> tuple[Array, tuple[int, int] | None]:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable .npy array ({exc})") from exc
+    if arr.dtype.names:
+        if not {"x", "y", "z"} <= set(arr.dtype.names):
+            raise InputError(path, f"structured array without x, y, z fields: {arr.dtype.names}")
+        arr = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1)
+    if not np.issubdtype(arr.dtype, np.number):
+        raise InputError(path, f"expected a numeric array, got dtype {arr.dtype}")
+    if arr.ndim == 3 and arr.shape[2] >= 3:
+        return arr[..., :3].astype(float).reshape(-1, 3), (arr.shape[0], arr.shape[1])
+    if arr.ndim == 2 and arr.shape[1] >= 3:
+        return arr[:, :3].astype(float), None
+    raise InputError(path, f"expected an array of shape (N, 3) or (H, W, 3), got {arr.shape}")
+
+
+def _read_xyz(path: Path) -> Array:
+    text = read_text(path)
+    if "," in text:
+        text = text.replace(",", " ")
+    table = read_numeric_table(path, None, text=text)
+    if table.shape[0] and table.shape[1] < 3:
+        raise InputError(path, f"expected at least 3 numbers per line, found {table.shape[1]}")
+    return table[:, :3] if table.shape[0] else np.empty((0, 3))
+
+
+def _header(raw: bytes, path: Path, end_marker: bytes, first: bytes | None) -> tuple[list[str], int]:
+    """Header lines (decoded) and the byte offset where the data starts."""
+    lines, pos = [], 0
+    while True:
+        nl = raw.find(b"\n", pos)
+        if nl < 0:
+            raise InputError(path, "header does not end (missing '" + end_marker.decode() + "')")
+        line = raw[pos:nl].decode("ascii", errors="replace").strip()
+        pos = nl + 1
+        if first is not None and not lines and line != first.decode():
+            raise InputError(path, f"not a {first.decode().upper()} file (first line {line!r})", line=1)
+        lines.append(line)
+        if line.split()[:1] == [end_marker.decode()]:
+            return lines, pos
+
+
+def _read_ply(path: Path) -> tuple[Array, Array | None]:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot read file ({exc.strerror})") from exc
+    lines, start = _header(raw, path, b"end_header", b"ply")
+    fmt, elements = None, []  # elements: [name, count, [(prop, dtype | None for lists)]]
+    for k, line in enumerate(lines, start=1):
+        tok = line.split()
+        if not tok or tok[0] in ("comment", "obj_info"):
+            continue
+        if tok[0] == "format":
+            fmt = tok[1]
+        elif tok[0] == "element":
+            elements.append([tok[1], int(tok[2]), []])
+        elif tok[0] == "property":
+            if not elements:
+                raise InputError(path, "property before any element", line=k)
+            if tok[1] == "list":
+                elements[-1][2].append((tok[-1], None))
+            elif tok[1] in _PLY_TYPES:
+                elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
+            else:
+                raise InputError(path, f"unknown property type {tok[1]!r}", line=k)
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise InputError(path, f"unsupported PLY format {fmt!r}")
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise InputError(path, "no vertex element")
+    before = elements[: names.index("vertex")]
+    vertex = elements[names.index("vertex")]
+    props = [p for p, _ in vertex[2]]
+    if not {"x", "y", "z"} <= set(props):
+        raise InputError(path, f"vertex element without x, y, z properties: {props}")
+    if any(t is None for _, t in vertex[2]) or any(t is None for e in before for _, t in e[2]):
+        raise InputError(path, "list properties before or in the vertex element are not supported")
+    if fmt == "ascii":
+        body = raw[start:].decode("ascii", errors="replace").splitlines()
+        skip = sum(e[1] for e in before)
+        rows = body[skip: skip + vertex[1]]
+        if len(rows) < vertex[1]:
+            raise InputError(path, f"{vertex[1]} vertices declared, {len(rows)} found")
+        try:
+            table = np.array(" ".join(rows).split(), dtype=float).reshape(vertex[1], len(props))
+        except ValueError:
+            # blank lines in front keep the line numbers of error messages those of the file
+            text = "\n" * (len(lines) + skip) + "\n".join(rows)
+            table = read_numeric_table(path, {len(props)}, header=False, text=text)
+    else:
+        order = "<" if fmt == "binary_little_endian" else ">"
+        offset = start + sum(e[1] * np.dtype([(p, order + t) for p, t in e[2]]).itemsize for e in before)
+        dtype = np.dtype([(p, order + t) for p, t in vertex[2]])
+        if len(raw) < offset + vertex[1] * dtype.itemsize:
+            raise InputError(path, f"file too short for {vertex[1]} vertices")
+        data = np.frombuffer(raw, dtype=dtype, count=vertex[1], offset=offset)
+        table = np.column_stack([data[p].astype(float) for p in props])
+    xyz = table[:, [props.index("x"), props.index("y"), props.index("z")]]
+    inten = next((table[:, props.index(n)] for n in ("intensity", "reflectance", "scalar_intensity")
+                  if n in props), None)
+    return xyz, inten
+
+
+def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot read file ({exc.strerror})") from exc
+    lines, start = _header(raw, path, b"DATA", None)
+    head: dict[str, list[str]] = {}
+    for line in lines:
+        tok = line.split()
+        if tok and not tok[0].startswith("#"):
+            head[tok[0].upper()] = tok[1:]
+    try:
+        fields = head["FIELDS"]
+        sizes = [int(v) for v in head.get("SIZE", ["4"] * len(fields))]
+        types = head.get("TYPE", ["F"] * len(fields))
+        counts = [int(v) for v in head.get("COUNT", ["1"] * len(fields))]
+        width, height = int(head["WIDTH"][0]), int(head.get("HEIGHT", ["1"])[0])
+        n = int(head.get("POINTS", [str(width * height)])[0])
+        data_kind = head["DATA"][0].lower()
+    except (KeyError, ValueError, IndexError) as exc:
+        raise InputError(path, f"incomplete PCD header ({exc})") from exc
+    if not {"x", "y", "z"} <= set(fields):
+        raise InputError(path, f"PCD without x, y, z fields: {fields}")
+    cols: list[str] = []
+    dtype_fields = []
+    for k, (f, s, t, c) in enumerate(zip(fields, sizes, types, counts)):
+        code = {"F": "f", "I": "i", "U": "u"}.get(t.upper())
+        if code is None:
+            raise InputError(path, f"unknown PCD field type {t!r}")
+        for j in range(c):
+            name = f if c == 1 else f"{f}_{j}"
+            if name in cols:  # PCL repeats "_" padding fields
+                name = f"{name}#{k}"
+            cols.append(name)
+            dtype_fields.append((name, f"<{code}{s}"))
+    if data_kind == "ascii":
+        table = read_numeric_table(path, {len(cols)}, header=False, finite=False,
+                                   text="\n" * len(lines) + raw[start:].decode("ascii", errors="replace"))
+        if table.shape[0] != n:
+            raise InputError(path, f"{n} points declared, {table.shape[0]} found")
+        get = {name: table[:, k] for k, name in enumerate(cols)}
+    elif data_kind == "binary":
+        dtype = np.dtype(dtype_fields)
+        if len(raw) < start + n * dtype.itemsize:
+            raise InputError(path, f"file too short for {n} points")
+        data = np.frombuffer(raw, dtype=dtype, count=n, offset=start)
+        get = {name: data[name].astype(float) for name in dtype.names}
+    else:
+        raise InputError(path, f"PCD DATA {data_kind!r} is not supported (use ascii or binary)")
+    xyz = np.column_stack([get["x"], get["y"], get["z"]])
+    grid = (height, width) if height > 1 and height * width == n else None
+    return xyz, grid, get.get("intensity")
+
+
+def read_point_file(path: str | os.PathLike[str], min_range: float = 0.0,
+                    max_range: float = np.inf) -> ScanPoints:
+    """Read one ``.npy`` / ``.ply`` / ``.pcd`` / ``.xyz`` file, range-filtered (metres)."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if not p.is_file():
+        raise InputError(p, "no such file")
+    if suffix == ".npy":
+        xyz, grid = _read_npy(p)
+        return _finish(p, xyz, grid, None, min_range, max_range)
+    if suffix == ".xyz":
+        return _finish(p, _read_xyz(p), None, None, min_range, max_range)
+    if suffix == ".ply":
+        xyz, inten = _read_ply(p)
+        return _finish(p, xyz, None, inten, min_range, max_range)
+    if suffix == ".pcd":
+        xyz, grid, inten = _read_pcd(p)
+        return _finish(p, xyz, grid, inten, min_range, max_range)
+    raise InputError(p, f"unknown point file type {suffix!r} (expected one of {', '.join(POINT_SUFFIXES)})")
+
+
+def write_ply(path: str | os.PathLike[str], points: ArrayLike, binary: bool = True) -> None:
+    """Write points ``(N, 3)`` as a PLY file (binary little-endian doubles, or ascii)."""
+    xyz = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3))
+    fmt = "binary_little_endian" if binary else "ascii"
+    header = (f"ply\nformat {fmt} 1.0\ncomment written by sigmaslam\nelement vertex {xyz.shape[0]}\n"
+              "property double x\nproperty double y\nproperty double z\nend_header\n")
+    if binary:
+        body = xyz.astype("<f8").tobytes()
+    else:
+        body = "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()).encode("ascii")
+    Path(path).write_bytes(header.encode("ascii") + body)
+
+
+def write_pcd(path: str | os.PathLike[str], points: ArrayLike, binary: bool = True,
+              grid_shape: tuple[int, int] | None = None) -> None:
+    """Write points ``(N, 3)`` as a PCD v0.7 file (float64 fields); ``grid_shape`` = (HEIGHT, WIDTH)."""
+    xyz = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3))
+    height, width = grid_shape if grid_shape is not None else (1, xyz.shape[0])
+    if height * width != xyz.shape[0]:
+        raise ValueError(f"grid {height}×{width} does not hold {xyz.shape[0]} points")
+    header = ("# .PCD v0.7 - written by sigmaslam\nVERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE F F F\n"
+              f"COUNT 1 1 1\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\n"
+              f"POINTS {xyz.shape[0]}\nDATA {'binary' if binary else 'ascii'}\n")
+    if binary:
+        body = xyz.astype("<f8").tobytes()
+    else:
+        body = "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()).encode("ascii")
+    Path(path).write_bytes(header.encode("ascii") + body)
+
+
+def write_xyz(path: str | os.PathLike[str], points: ArrayLike) -> None:
+    """Write points ``(N, 3)`` as ``x y z`` lines (exact round-trip floats)."""
+    xyz = np.asarray(points, dtype=float).reshape(-1, 3)
+    Path(path).write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()), encoding="utf-8")
