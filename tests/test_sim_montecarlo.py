@@ -141,7 +141,8 @@ def test_cli_sim2d(tmp_path, capsys):
     assert set(summary["filters"]) == {"ekf", "rspkf"}
     assert summary["settings"]["sim"]["observation_interval"] == 1.0
     assert summary["paired"][0]["n"] == 2
-    for fig in ("fig1_position_error.png", "fig2_map_paths.png", "fig3_nees.png"):
+    figs = ("fig1_position_error.png", "fig2_map_paths.png", "fig3_nees.png", "fig4_paired_difference.png")
+    for fig in figs:
         assert (out / fig).stat().st_size > 1000
     assert not (tmp_path / ".study.checkpoints").exists()  # removed once the study is written
     assert "no verdict" in summary["verdict"]  # neither UKF nor CKF was run

@@ -274,6 +274,26 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
     save_figure(fig, p)
     written.append(p)
 
+    ref = "rspkf" if "rspkf" in results else next(iter(results))
+    diffs, bands = {}, {}
+    for n, r in results.items():
+        if n == ref or M < 2:
+            continue
+        d = results[ref].position_error - r.position_error  # paired by run: common random numbers
+        mean = np.nanmean(d, axis=0)
+        half = 1.96 * np.nanstd(d, axis=0, ddof=1) / np.sqrt(M)
+        diffs[f"{ref} − {n}"] = mean
+        bands[f"{ref} − {n}"] = (mean - half, mean + half)
+    if diffs:
+        fig = plot_error_over_time(diffs, t, spread=bands, xlabel="time [s]",
+                                   ylabel="paired difference of position error [m]",
+                                   title=f"Per-step paired difference over {M} runs "
+                                         "(band: ≈95% CI of the mean)")
+        fig.axes[0].axhline(0.0, color="#555555", lw=0.8)
+        p = folder / "fig4_paired_difference.png"
+        save_figure(fig, p)
+        written.append(p)
+
     nees = {n: np.nanmean(r.nees, axis=0) for n, r in results.items()}
     band = tuple(next(iter(summary["filters"].values()))["nees"]["band"])
     fig = plot_nees(nees, band, 3, t, xlabel="time [s]",
