@@ -247,15 +247,24 @@ def road_centreline(samples: int = 4000) -> Array:
     return out
 
 
+def _footprints() -> tuple[Array, Array, Array]:
+    """Centres ``(K, 2)``, half sizes ``(K, 2)`` and yaws ``(K,)`` of the buildings and walls."""
+    rows = [(xr, yr, yaw) for _, xr, yr, _, yaw in BUILDINGS] + [(xr, yr, 0.0) for _, xr, yr, _ in WALLS]
+    centres = np.array([[0.5 * (xr[0] + xr[1]), 0.5 * (yr[0] + yr[1])] for xr, yr, _ in rows])
+    halves = np.array([[0.5 * (xr[1] - xr[0]), 0.5 * (yr[1] - yr[0])] for xr, yr, _ in rows])
+    return centres, halves, np.deg2rad([yaw for _, _, yaw in rows])
+
+
+_FOOTPRINTS = _footprints()
+
+
 def _inside_buildings(xy: Array, margin: float) -> bool:
-    for _, xr, yr, _, yaw in BUILDINGS + [(w[0], w[1], w[2], w[3], 0.0) for w in WALLS]:
-        c = np.array([0.5 * (xr[0] + xr[1]), 0.5 * (yr[0] + yr[1])])
-        h = np.array([0.5 * (xr[1] - xr[0]), 0.5 * (yr[1] - yr[0])])
-        a = np.deg2rad(yaw)
-        rot = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
-        if np.all(np.abs(rot @ (xy - c)) <= h + margin):
-            return True
-    return False
+    """Whether ``xy`` lies within ``margin`` of a building's or wall's footprint."""
+    centres, halves, yaw = _FOOTPRINTS
+    d = xy - centres
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.abs(np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]]))
+    return bool(np.any(np.all(local <= halves + margin, axis=1)))
 
 
 # clutter zones: kind, count, x range, y range
