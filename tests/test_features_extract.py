@@ -16,6 +16,7 @@ from features_scenes import (
 from sigmaslam.datasets.scan import Scan
 from sigmaslam.errors import ParameterError
 from sigmaslam.features.extract import PlaneExtractor, PlaneParams, extract_planes, merge_coplanar_segments
+from sigmaslam.features.noise import RangeNoise
 
 MAX_ANGLE_DEG = 2.0
 MAX_DIST_M = 0.05
@@ -161,7 +162,7 @@ def test_wall_cut_by_an_occluder_is_merged():
     left = np.flatnonzero((sc.truth == 1) & (sc.points[:, 1] < -1.0))
     right = np.flatnonzero((sc.truth == 1) & (sc.points[:, 1] > 1.0))
     labels[left], labels[right] = 0, 1
-    sigma = np.full(len(sc.points), 0.02)
+    sigma = RangeNoise.given(sc.points, 0.02, 0.0, 0.005)
     merged = merge_coplanar_segments(sc.points, labels, sigma, PlaneParams(merge_gap=3.0))
     assert merged[left[0]] == merged[right[0]] >= 0
     apart = merge_coplanar_segments(sc.points, labels, sigma, PlaneParams(merge_gap=0.3))

@@ -3,10 +3,10 @@
 The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectorized over points):
 
 1. **neighbourhoods**: a ``w × w`` grid window when the scan is organized (scanner order), widened
-   (``w``, ``2w−1``, ``4w−3``) where the points are so dense that the small window cannot fix a
-   normal, else the K nearest points (kd-tree);
-2. **local planes**: batched PCA of every neighbourhood gives a local normal and residual rms; the
-   noise scale σ̂ is :attr:`PlaneParams.point_noise` or a low quantile of the local rms;
+   (``2w−1``, ``4w−3``) where the points are so dense that it cannot fix a normal, narrowed to
+   3 × 3 where it straddles the edge of a small far plane; else the K nearest points (kd-tree);
+2. **local planes**: batched PCA of every neighbourhood gives a local normal and residual rms;
+   the range noise σ_r(r) is :attr:`PlaneParams.range_noise` or estimated from the local rms;
 3. **region growing** as connected components of the graph whose edges join neighbouring planar
    points with nearly parallel normals that lie on each other's local plane;
 4. **splitting**: a segment whose plane fit is too thick (smoothly bent ground, two planes joined
@@ -15,15 +15,20 @@ The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectoriz
 5. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
 6. **growing**: unassigned points next to a segment and on its plane join it;
 7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`),
-   rejecting small, thick or thin-and-elongated segments (poles, trunks, scan-line streaks);
+   rejecting small, thick, curved (a quadratic explains the residuals) or thin-and-elongated
+   segments (poles, trunks, tree crowns, scan-line streaks);
 8. **features**: normal oriented toward the sensor (d > 0), centroid, scatter, convex hull on the
    plane, rms and the ``(n, d)`` covariance (DESIGN.md §4) as :class:`PlaneFeature`.
+
+Noise-dependent thresholds are multiples of σ_⊥, the range noise projected on the surface normal
+(:mod:`sigmaslam.features.noise`).
 
 The paper (§4.2) uses the extraction of its reference [10]; this module is sigmaslam's own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -47,44 +52,50 @@ from .neighbourhoods import (
     grid_edges,
     grid_index,
     grid_local_planes,
-    grid_neighbourhoods,
+    grid_neighbours_of,
     knn_neighbourhoods,
     local_planes,
 )
+from .noise import RangeNoise
 from .plane import PlaneFeature
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+#: flatness and merge tests use at most this many (evenly spread) points of a segment
+MAX_TEST_POINTS = 3000
 
 
 @dataclass(frozen=True)
 class PlaneParams:
     """Settings of the plane extractor (lengths in metres, angles in degrees).
 
-    Distances that depend on the sensor's noise are multiples of the noise scale σ̂ (point scatter
-    along a surface normal), which may grow with range: ``σ̂(r) = point_noise + noise_per_metre · r``
-    when ``point_noise`` is given, else estimated per scan in ``noise_bands`` range bands (equal
-    point counts) as the ``noise_quantile`` of the local residual rms (most points of a built scene
-    lie on planes), made non-decreasing with range and interpolated.
+    Distances that depend on the sensor's noise are multiples of σ_⊥, the point scatter across a
+    surface (:mod:`sigmaslam.features.noise`): the range noise ``σ_r(r)`` projected onto the
+    surface normal, floored at ``min_noise``. ``σ_r(r) = range_noise + range_noise_per_metre · r``
+    when ``range_noise`` is given, else estimated per scan in ``noise_bands`` range bands as the
+    ``noise_quantile`` of the local residual rms over ``|nᵀu|``.
 
     Attributes:
         window: organized scans: side of the grid window for local normals (odd); where the
-            normal's angular uncertainty ``σ̂ / sqrt(λ1)`` exceeds ``max_normal_error`` the
+            normal's angular uncertainty ``σ_⊥ / sqrt(λ1)`` exceeds ``max_normal_error`` the
             window is widened to ``2w − 1`` and ``4w − 3`` (close to the sensor, points are dense).
         max_normal_error: largest acceptable local normal uncertainty (degrees) before widening.
         k_neighbours: unorganized clouds: neighbours per point for local normals.
         max_neighbour_distance: unorganized clouds: farthest neighbour considered.
-        point_noise: σ̂ at zero range in metres, or None to estimate σ̂(r) from the scan.
-        noise_per_metre: growth of σ̂ with range when ``point_noise`` is given.
-        noise_quantile: quantile of the local rms used as σ̂ when ``point_noise`` is None ...
+        range_noise: the laser's range noise σ_r at zero range (m), or None to estimate σ_r(r) from
+            the scan. When given it also sets the (n, d) covariance (σ² = mean of σ_⊥²); when
+            None the covariance uses the fit residuals (σ² = λ0/(N − 3)).
+        range_noise_per_metre: growth of σ_r with range when ``range_noise`` is given.
+        noise_quantile: quantile of ``rms / |nᵀu|`` used as σ_r when ``range_noise`` is None ...
         noise_bands: ... in this many range bands.
-        min_noise: lower bound on the estimated σ̂.
-        local_rms_factor: a point is planar when its local rms ≤ factor · σ̂ ...
+        min_noise: lower bound on σ_⊥ (m); it also absorbs the unevenness of real surfaces.
+        local_rms_factor: a point is planar when its local rms ≤ factor · σ_⊥ ...
         min_local_spread: ... and its neighbourhood is not a line: λ1/λ2 ≥ this.
         edge_angle: neighbouring planar points are joined when their normals differ by less ...
-        edge_distance_factor: ... and each lies within factor · σ̂ of the other's local plane.
-        max_rms_factor: a segment is one plane when its fit rms ≤ factor · σ̂ (else it is split).
-        inlier_factor: splitting and growing: a point is on a plane within factor · σ̂.
+        edge_distance_factor: ... and each lies within factor · σ_⊥ of the other's local plane.
+        max_rms_factor: a segment is one plane when its fit rms ≤ factor · σ_⊥ (else it is split).
+        inlier_factor: splitting and growing: a point is on a plane within factor · σ_⊥.
         max_planes_per_segment: splitting stops after this many planes per segment.
         merge_angle: segments merge when their normals differ by less than this ...
         merge_offset: ... each centroid lies within this distance of the other's plane ...
@@ -93,16 +104,17 @@ class PlaneParams:
         min_points: smallest segment kept.
         min_area: smallest convex-hull area kept (m²).
         min_width: smallest in-plane width kept, ``sqrt(12 λ1 / N)`` (m): rejects poles and streaks.
-        range_noise: the laser's range noise σ_r for the (n, d) covariance, or None to use the fit
-            residuals (σ² = λ0/(N − 3)).
+        max_bending: largest share of a segment's residual variance that a quadratic surface in
+            plane coordinates may explain: more means a curved surface (a tree crown, a car's
+            cabin), rejected.
     """
 
     window: int = 5
     max_normal_error: float = 3.0
     k_neighbours: int = 16
     max_neighbour_distance: float = 1.5
-    point_noise: float | None = None
-    noise_per_metre: float = 0.0
+    range_noise: float | None = None
+    range_noise_per_metre: float = 0.0
     noise_quantile: float = 0.25
     noise_bands: int = 8
     min_noise: float = 0.005
@@ -120,7 +132,7 @@ class PlaneParams:
     min_points: int = 40
     min_area: float = 1.0
     min_width: float = 0.3
-    range_noise: float | None = None
+    max_bending: float = 0.3
 
     def __post_init__(self) -> None:
         if self.window < 3 or self.window % 2 == 0:
@@ -135,10 +147,12 @@ class PlaneParams:
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ParameterError(f"PlaneParams.{name} must be a positive number, got {v}")
-        if self.noise_bands < 1 or self.noise_per_metre < 0:
-            raise ParameterError("PlaneParams.noise_bands must be >= 1 and noise_per_metre >= 0")
-        if self.point_noise is not None and not self.point_noise > 0:
-            raise ParameterError(f"PlaneParams.point_noise must be positive or None, got {self.point_noise}")
+        if self.noise_bands < 1 or self.range_noise_per_metre < 0:
+            raise ParameterError("PlaneParams.noise_bands must be >= 1 and range_noise_per_metre >= 0")
+        if self.range_noise is not None and not self.range_noise > 0:
+            raise ParameterError(f"PlaneParams.range_noise must be positive or None, got {self.range_noise}")
+        if not 0.0 < self.max_bending <= 1.0:
+            raise ParameterError(f"PlaneParams.max_bending must be in (0, 1], got {self.max_bending}")
         if not 0.0 < self.noise_quantile < 1.0:
             raise ParameterError(f"PlaneParams.noise_quantile must be in (0, 1), got {self.noise_quantile}")
 
@@ -149,60 +163,56 @@ class PlaneParams:
 
 # --- step 1-2: neighbourhoods, local planes, noise scale ------------------------------------------
 
-def noise_scale(points: Array, local: LocalPlanes, params: PlaneParams, full: int) -> Array:
-    """σ̂ of every point ``(N,)``: from the parameters, or estimated per range band.
-
-    Estimated: points with at least half a full neighbourhood are sorted by range and cut into
-    ``noise_bands`` bands of equal count; each band's σ̂ is the ``noise_quantile`` of their local
-    rms divided by ``sqrt((K − 3)/K)`` (the local rms of K points on a plane with noise σ is about
-    ``σ sqrt((K − 3)/K)``); band values are made non-decreasing with range, interpolated at each
-    point's range and bounded below by ``min_noise``.
-    """
-    r = np.linalg.norm(points, axis=1)
-    if params.point_noise is not None:
-        return params.point_noise + params.noise_per_metre * r
-    ok = np.flatnonzero(local.count >= max(4, full // 2))
-    if len(ok) < params.noise_bands:
-        return np.full(len(points), float(params.min_noise))
-    k = float(np.median(local.count[ok]))
-    scale = 1.0 / np.sqrt(max(k - 3.0, 1.0) / k)
-    ok = ok[np.argsort(r[ok], kind="stable")]
-    bands = np.array_split(ok, params.noise_bands)
-    centre = np.array([np.median(r[b]) for b in bands])
-    level = np.array([np.quantile(local.rms[b], params.noise_quantile) for b in bands]) * scale
-    level = np.maximum.accumulate(np.maximum(level, params.min_noise))
-    return np.interp(r, centre, level)
-
-
-def segment_noise(sigma: Array, labels: IntArray, n_labels: int) -> Array:
-    """σ̂ of each segment: the root-mean-square of its points' σ̂."""
-    pos = labels >= 0
-    count = np.maximum(np.bincount(labels[pos], minlength=n_labels), 1)
-    return np.sqrt(np.bincount(labels[pos], sigma[pos] ** 2, minlength=n_labels) / count)
+def range_noise(points: Array, local: LocalPlanes, params: PlaneParams, full: int) -> RangeNoise:
+    """The :class:`RangeNoise` of the scan: from the parameters, or estimated from the local planes."""
+    if params.range_noise is not None:
+        return RangeNoise.given(points, params.range_noise, params.range_noise_per_metre, params.min_noise)
+    return RangeNoise.estimate(points, local, full, params.noise_quantile, params.noise_bands,
+                               params.min_noise)
 
 
 def widen_dense_windows(
-    points: Array, index: IntArray, local: LocalPlanes, sigma: Array, params: PlaneParams,
+    points: Array, index: IntArray, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
 ) -> LocalPlanes:
     """Replace the local plane by a wider window's where the normal is too uncertain.
 
-    The angular uncertainty of a local normal is about ``σ̂ / sqrt(λ1)`` (DESIGN.md §4 with the
+    The angular uncertainty of a local normal is about ``σ_⊥ / sqrt(λ1)`` (DESIGN.md §4 with the
     window's scatter); where it exceeds ``max_normal_error`` the window grows to ``2w − 1``, then
     ``4w − 3`` grid cells.
     """
     limit = np.tan(np.radians(params.max_normal_error))
     for window in (2 * params.window - 1, 4 * params.window - 3):
-        weak = sigma > limit * np.sqrt(local.eigenvalues[:, 1])
-        if not np.any(weak):
+        weak = np.flatnonzero(noise.along(local.normal) > limit * np.sqrt(local.eigenvalues[:, 1]))
+        if len(weak) == 0:
             break
-        wide = grid_local_planes(points, index, window)
+        wide = grid_local_planes(points, index, window, subset=weak)
         for name in ("normal", "mean", "rms", "eigenvalues", "count"):
-            getattr(local, name)[weak] = getattr(wide, name)[weak]
+            getattr(local, name)[weak] = getattr(wide, name)
+    return local
+
+
+def narrow_at_edges(
+    points: Array, index: IntArray, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
+) -> LocalPlanes:
+    """Use the 3 × 3 window where the ``w × w`` one is not planar but the small one is.
+
+    Far from the sensor a wide window spans metres and straddles the edges of small planes; the
+    3 × 3 window still fits them (it needs 6 of its 9 cells).
+    """
+    if params.window <= 3:
+        return local
+    bad = np.flatnonzero(~planar_points(local, noise.along(local.normal), params))
+    if len(bad) == 0:
+        return local
+    small = grid_local_planes(points, index, 3, subset=bad)
+    ok = planar_points(small, noise.along(small.normal, bad), params) & (small.count >= 6)
+    for name in ("normal", "mean", "rms", "eigenvalues", "count"):
+        getattr(local, name)[bad[ok]] = getattr(small, name)[ok]
     return local
 
 
 def planar_points(local: LocalPlanes, sigma: Array, params: PlaneParams) -> NDArray[np.bool_]:
-    """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ̂) and not a line."""
+    """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ_⊥, ``sigma``) and not a line."""
     w = local.eigenvalues
     spread = w[:, 1] >= params.min_local_spread * np.maximum(w[:, 2], 1e-300)
     return (local.count >= 4) & (local.rms <= params.local_rms_factor * sigma) & spread
@@ -254,13 +264,13 @@ def _largest_component(graph: csr_matrix, members: IntArray) -> IntArray:
 
 
 def split_segment(
-    points: Array, local: LocalPlanes, graph: csr_matrix, members: IntArray, sigma: Array,
+    points: Array, local: LocalPlanes, graph: csr_matrix, members: IntArray, noise: RangeNoise,
     params: PlaneParams, n_hypotheses: int = 48,
 ) -> list[IntArray]:
     """Cut one segment into planes: hypothesise-and-verify over its own local planes.
 
     Repeatedly: score ``n_hypotheses`` local planes (evenly spread over the remaining points) by
-    their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ̂``), refine the best by two least-squares
+    their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ_⊥``), refine the best by two least-squares
     refits on its inliers, keep the largest connected piece of the inliers as a plane, remove it.
     Deterministic: no random sampling.
     """
@@ -268,17 +278,17 @@ def split_segment(
     planes: list[IntArray] = []
     while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
         p = points[remaining]
-        tol = params.inlier_factor * sigma[remaining]
         seeds = remaining[np.linspace(0, len(remaining) - 1, min(n_hypotheses, len(remaining))).astype(int)]
         hn = local.normal[seeds]
         hd = -np.einsum("mi,mi->m", hn, local.mean[seeds])
-        inliers = np.abs(p @ hn.T + hd) <= tol[:, None]
+        inliers = np.abs(p @ hn.T + hd) <= params.inlier_factor * noise.across(hn, remaining)
         best = int(np.argmax(inliers.sum(axis=0)))
         inl = inliers[:, best]
         for _ in range(2):
             if inl.sum() < 3:
                 break
             f = fit_plane(p[inl])
+            tol = params.inlier_factor * noise.across(f.normal, remaining)[:, 0]
             inl = np.abs(p @ f.normal[0] + f.d[0]) <= tol
         if inl.sum() < params.min_points:
             break
@@ -291,25 +301,31 @@ def split_segment(
 
 
 def split_thick_segments(
-    points: Array, local: LocalPlanes, graph: csr_matrix, labels: IntArray, sigma: Array,
+    points: Array, local: LocalPlanes, graph: csr_matrix, labels: IntArray, noise: RangeNoise,
     params: PlaneParams,
 ) -> IntArray:
-    """Relabel so that every segment fits one plane within ``max_rms_factor · σ̂``."""
+    """Relabel so that every segment is one plane: thin (rms ≤ ``max_rms_factor · σ_⊥``) and flat.
+
+    Flat: a quadratic explains at most ``max_bending`` of the residual variance
+    (:func:`bending`); a region bent along a shallow edge fails this before it gets thick.
+    """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
         return labels
     fits = fit_planes_labelled(points, labels, n_labels)
-    thick = np.flatnonzero(fits.rms > params.max_rms_factor * segment_noise(sigma, labels, n_labels))
-    if len(thick) == 0:
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
+    thick = fits.rms > params.max_rms_factor * noise.of_segments(labels, fits.normal)
+    for m in np.flatnonzero(~thick):
+        thick[m] = bending(points[order[starts[m]:starts[m + 1]]], fits, m) > params.max_bending
+    if not np.any(thick):
         return labels
     out = labels.copy()
     next_label = n_labels
-    order = np.argsort(labels, kind="stable")
-    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
-    for s in thick:
+    for s in np.flatnonzero(thick):
         members = order[starts[s]:starts[s + 1]]
         out[members] = -1
-        for piece in split_segment(points, local, graph, members, sigma, params):
+        for piece in split_segment(points, local, graph, members, noise, params):
             out[piece] = next_label
             next_label += 1
     return compact_labels(out)
@@ -331,12 +347,15 @@ def compact_labels(labels: IntArray) -> IntArray:
 
 # --- step 5: merging ------------------------------------------------------------------------------
 
-def merge_coplanar_segments(points: Array, labels: IntArray, sigma: Array, params: PlaneParams) -> IntArray:
+def merge_coplanar_segments(
+    points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
+) -> IntArray:
     """Merge segments of one plane that touch: nearly parallel and coplanar, within ``merge_gap``.
 
     Candidate pairs (normals within ``merge_angle``, centroids within ``merge_offset`` of the other
     plane) are tested closest-in-angle first; a merge is kept only when the union still fits one
-    plane (rms ≤ ``max_rms_factor`` times the union's σ̂), which is the decisive test.
+    plane (rms ≤ ``max_rms_factor`` times the union's σ_⊥, and flat: :func:`bending` at most
+    ``max_bending``), which is the decisive test.
     """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels < 2:
@@ -350,7 +369,9 @@ def merge_coplanar_segments(points: Array, labels: IntArray, sigma: Array, param
     if len(a_idx) == 0:
         return labels
     order = np.argsort(-cosang[a_idx, b_idx], kind="stable")
-    members = {s: np.flatnonzero(labels == s) for s in np.unique(np.concatenate([a_idx, b_idx]))}
+    order_all = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order_all], np.arange(n_labels + 1))
+    members = {int(s): order_all[starts[s]:starts[s + 1]] for s in np.unique(np.concatenate([a_idx, b_idx]))}
     trees: dict[int, cKDTree] = {}
     parent = np.arange(n_labels)
 
@@ -371,7 +392,13 @@ def merge_coplanar_segments(points: Array, labels: IntArray, sigma: Array, param
         if not np.any(np.isfinite(dist)):
             continue
         union = np.concatenate([groups[ra], groups[rb]])
-        if fit_plane(points[union]).rms[0] > params.max_rms_factor * np.sqrt(np.mean(sigma[union] ** 2)):
+        test = union
+        if len(test) > MAX_TEST_POINTS:  # an even subsample judges the union's fit well enough
+            test = union[np.linspace(0, len(union) - 1, MAX_TEST_POINTS).astype(np.int64)]
+        f = fit_plane(points[test])
+        if f.rms[0] > params.max_rms_factor * noise.of_points(test, f.normal[0]):
+            continue
+        if bending(points[test], f, 0) > params.max_bending:
             continue
         parent[rb] = ra
         groups[ra] = union
@@ -386,9 +413,13 @@ def merge_coplanar_segments(points: Array, labels: IntArray, sigma: Array, param
 # --- step 6: growing ------------------------------------------------------------------------------
 
 def attach_neighbours(
-    points: Array, neighbours: IntArray, labels: IntArray, sigma: Array, params: PlaneParams,
+    points: Array, neighbours: Callable[[IntArray], IntArray], labels: IntArray, noise: RangeNoise,
+    params: PlaneParams,
 ) -> IntArray:
-    """Give unassigned points a neighbouring segment's label when they lie on its plane."""
+    """Give unassigned points a neighbouring segment's label when they lie on its plane.
+
+    ``neighbours(ids)`` returns the neighbour table rows of the points ``ids``.
+    """
     out = labels.copy()
     for _ in range(params.grow_iterations):
         n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
@@ -397,14 +428,15 @@ def attach_neighbours(
         free = np.flatnonzero(out < 0)
         if len(free) == 0:
             break
-        nl = np.where(neighbours[free] >= 0, out[np.maximum(neighbours[free], 0)], -1)
+        nb = neighbours(free)
+        nl = np.where(nb >= 0, out[np.maximum(nb, 0)], -1)
         has = nl >= 0
         any_lab = has.any(axis=1)
         free, nl, has = free[any_lab], nl[any_lab], has[any_lab]
         cand = nl[np.arange(len(free)), np.argmax(has, axis=1)]
         fits = fit_planes_labelled(points, out, n_labels)
         r = np.abs(np.einsum("ki,ki->k", fits.normal[cand], points[free]) + fits.d[cand])
-        ok = r <= params.inlier_factor * sigma[free]
+        ok = r <= params.inlier_factor * noise.along(fits.normal[cand], free)
         if not np.any(ok):
             break
         out[free[ok]] = cand[ok]
@@ -426,8 +458,38 @@ def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
     return c + v[:, :1] * e1 + v[:, 1:] * e2, float(hull.volume)
 
 
+def bending(points: Array, fit: PlaneFit, m: int) -> float:
+    """Share of the residual variance of plane ``m`` that a quadratic surface explains.
+
+    In plane coordinates ``(u, v)`` the residuals ``r = nᵀp + d`` are fitted by least squares with
+    ``a + b u + c v + e u² + f uv + g v²``; noise on a true plane leaves about ``6/N`` of the
+    variance to the quadratic, a curved surface much more.
+    """
+    if len(points) > MAX_TEST_POINTS:  # a statistic: an even subsample is enough
+        points = points[np.linspace(0, len(points) - 1, MAX_TEST_POINTS).astype(np.int64)]
+    c = fit.centroid[m]
+    q = points - c
+    u, v = q @ fit.eigenvectors[m, :, 2], q @ fit.eigenvectors[m, :, 1]
+    r = q @ fit.normal[m]
+    r = r - r.mean()
+    total = float(r @ r)
+    if total <= 0.0 or len(r) < 12:
+        return 0.0
+    scale = max(float(np.sqrt(np.mean(u * u + v * v))), 1e-12)
+    u, v = u / scale, v / scale
+    A = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
+    G = A.T @ A
+    b = A.T @ r
+    try:
+        coef = np.linalg.solve(G + 1e-12 * np.trace(G) * np.eye(6), b)
+    except np.linalg.LinAlgError:
+        return 0.0
+    explained = float(coef @ b)  # ‖A coef‖² for the least-squares coef
+    return min(max(explained / total, 0.0), 1.0)
+
+
 def segment_features(
-    points: Array, labels: IntArray, sigma: Array, params: PlaneParams,
+    points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
 ) -> list[PlaneFeature]:
     """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest."""
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
@@ -438,23 +500,21 @@ def segment_features(
     width = np.sqrt(12.0 * fits.eigenvalues[:, 1] / n)
     ok = (
         (fits.n_points >= params.min_points)
-        & (fits.rms <= params.max_rms_factor * segment_noise(sigma, labels, n_labels))
+        & (fits.rms <= params.max_rms_factor * noise.of_segments(labels, fits.normal))
         & (width >= params.min_width)
     )
     order = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
-    mean_cos2 = None
-    if params.range_noise is not None:
-        u = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
-        pos = labels >= 0
-        c2 = np.einsum("ki,ki->k", u[pos], fits.normal[labels[pos]]) ** 2
-        mean_cos2 = np.bincount(labels[pos], c2, minlength=n_labels) / n
-    cov = plane_covariance(fits, normal_noise_variance(fits, params.range_noise, mean_cos2))
+    if params.range_noise is None:
+        sigma2 = normal_noise_variance(fits)
+    else:
+        sigma2 = noise.of_segments(labels, fits.normal) ** 2
+    cov = plane_covariance(fits, sigma2)
     features: list[PlaneFeature] = []
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
         hull, area = plane_hull(points[idx], fits, m)
-        if area < params.min_area:
+        if area < params.min_area or bending(points[idx], fits, m) > params.max_bending:
             continue
         features.append(PlaneFeature(
             normal=fits.normal[m].copy(), d=float(fits.d[m]), covariance=cov[m],
@@ -489,31 +549,37 @@ def extract_planes(
         return []
     if grid_shape is not None:
         index = grid_index(len(p), tuple(grid_shape), None if valid is None else np.asarray(valid))
-        neighbours = grid_neighbourhoods(index, 3)
+
+        def neighbours(ids: IntArray) -> IntArray:
+            return grid_neighbours_of(index, ids, 3)
+
         local = grid_local_planes(p, index, params.window)                 # step 2
-        sigma = noise_scale(p, local, params, params.window**2)
-        local = widen_dense_windows(p, index, local, sigma, params)
+        noise = range_noise(p, local, params, params.window**2)
+        local = widen_dense_windows(p, index, local, noise, params)
+        local = narrow_at_edges(p, index, local, noise, params)
         ei, ej = grid_edges(index)
-        full = params.window**2
     else:
-        neighbours = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
-        k_edge = min(neighbours.shape[1], 9)
+        table = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
+        k_edge = min(table.shape[1], 9)
         ei = np.repeat(np.arange(len(p)), k_edge - 1)
-        ej = neighbours[:, 1:k_edge].reshape(-1)
+        ej = table[:, 1:k_edge].reshape(-1)
         keep = ej >= 0
         ei, ej = ei[keep], ej[keep]
-        full = params.k_neighbours
-        local = local_planes(p, neighbours)                                 # step 2
-    if grid_shape is None:
-        sigma = noise_scale(p, local, params, full)
+        local = local_planes(p, table)                                      # step 2
+        noise = range_noise(p, local, params, params.k_neighbours)
+
+        def neighbours(ids: IntArray) -> IntArray:
+            return table[ids]
+
+    sigma = noise.along(local.normal)
     planar = planar_points(local, sigma, params)
     i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)          # step 3
     graph = adjacency(len(p), i, j)
     labels = grow_regions(graph, params.min_points)
-    labels = split_thick_segments(p, local, graph, labels, sigma, params)   # step 4
-    labels = merge_coplanar_segments(p, labels, sigma, params)              # step 5
-    labels = attach_neighbours(p, neighbours, labels, sigma, params)        # step 6
-    return segment_features(p, labels, sigma, params)                       # steps 7-8
+    labels = split_thick_segments(p, local, graph, labels, noise, params)   # step 4
+    labels = merge_coplanar_segments(p, labels, noise, params)              # step 5
+    labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 6
+    return segment_features(p, labels, noise, params)                       # steps 7-8
 
 
 class PlaneExtractor:

@@ -162,40 +162,67 @@ def local_planes(points: Array, neighbours: IntArray) -> LocalPlanes:
 
 def _box_sum(a: Array, r: int) -> Array:
     """Sums of ``a`` (``(rows, cols, ...)``) over ``(2r+1) × (2r+1)`` windows, zero outside."""
-    for axis in (0, 1):
-        n = a.shape[axis]
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (r + 1, r)
-        c = np.cumsum(np.pad(a, pad), axis=axis)
-        a = np.take(c, np.arange(2 * r + 1, n + 2 * r + 1), axis=axis) - np.take(c, np.arange(n), axis=axis)
-    return a
+    rows, cols = a.shape[:2]
+    c = np.zeros((rows + 2 * r + 1, *a.shape[1:]))
+    np.cumsum(a, axis=0, out=c[r + 1:r + 1 + rows])
+    c[r + 1 + rows:] = c[r + rows]
+    a = c[2 * r + 1:] - c[:rows]
+    c = np.zeros((rows, cols + 2 * r + 1, *a.shape[2:]))
+    np.cumsum(a, axis=1, out=c[:, r + 1:r + 1 + cols])
+    c[:, r + 1 + cols:] = c[:, r + cols:r + cols + 1]
+    return c[:, 2 * r + 1:] - c[:, :cols]
 
 
-def grid_local_planes(points: Array, index: IntArray, window: int) -> LocalPlanes:
+def grid_local_planes(
+    points: Array, index: IntArray, window: int, subset: IntArray | None = None
+) -> LocalPlanes:
     """:func:`local_planes` over ``window × window`` grid windows, from box-filtered moments.
 
     Moments are taken about the scan's mean point (so sums stay small) and centred per window:
-    ``S = Σ qqᵀ − (Σq)(Σq)ᵀ / K``.
+    ``S = Σ qqᵀ − (Σq)(Σq)ᵀ / K``. With ``subset`` (point indices) only those points' planes are
+    solved (the box sums are still formed over the whole grid, which is cheap).
     """
     rows, cols = index.shape
-    valid = index >= 0
+    flat_index = index.reshape(-1)
+    cells = np.flatnonzero(flat_index >= 0)
     origin = points.mean(axis=0) if len(points) else np.zeros(3)
-    g = np.zeros((rows, cols, 10))
-    q = points - origin
-    flat = g.reshape(-1, 10)
-    vi = index.reshape(-1)[valid.reshape(-1)]
-    cells = np.flatnonzero(valid.reshape(-1))
-    qq = q[vi]
-    flat[cells, 0] = 1.0
-    flat[cells, 1:4] = qq
-    flat[cells, 4:10] = qq[:, [0, 0, 0, 1, 1, 2]] * qq[:, [0, 1, 2, 1, 2, 2]]
-    box = _box_sum(g, window // 2).reshape(-1, 10)[cells]
-    order = np.argsort(vi)
-    box = box[order]
+    q = points[flat_index[cells]] - origin
+    g = np.zeros((rows * cols, 10))
+    g[cells, 0] = 1.0
+    g[cells, 1:4] = q
+    g[cells, 4:10] = q[:, [0, 0, 0, 1, 1, 2]] * q[:, [0, 1, 2, 1, 2, 2]]
+    box = _box_sum(g.reshape(rows, cols, 10), window // 2).reshape(-1, 10)
+    where = cell_of_points(index)
+    ids = np.arange(len(points)) if subset is None else np.asarray(subset, dtype=np.int64)
+    box = box[where[ids]]
     count = box[:, 0]
     k = np.maximum(count, 1.0)
     total = box[:, 1:4]
     mean = total / k[:, None]
     sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
     S = sec[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-    return _planes_from_moments(points, count, mean + origin - points, S)
+    return _planes_from_moments(points[ids], count, mean + origin - points[ids], S)
+
+
+def cell_of_points(index: IntArray) -> IntArray:
+    """Flat grid cell of every point (the inverse of :func:`grid_index`)."""
+    flat = index.reshape(-1)
+    cells = np.flatnonzero(flat >= 0)
+    where = np.empty(len(cells), dtype=np.int64)
+    where[flat[cells]] = cells
+    return where
+
+
+def grid_neighbours_of(index: IntArray, ids: IntArray, window: int = 3) -> IntArray:
+    """``(len(ids), window²)`` grid-window neighbour table of the points ``ids`` only (−1 padded)."""
+    r = window // 2
+    rows, cols = index.shape
+    ri, ci = np.divmod(cell_of_points(index)[ids], cols)
+    offs = np.arange(-r, r + 1)
+    dr, dc = np.meshgrid(offs, offs, indexing="ij")
+    rr = ri[:, None] + dr.reshape(1, -1)
+    cc = ci[:, None] + dc.reshape(1, -1)
+    inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+    out = np.full(rr.shape, -1, dtype=np.int64)
+    out[inside] = index[rr[inside], cc[inside]]
+    return out
