@@ -140,7 +140,8 @@ def _table(rows: list[TableRow], baseline: str | None) -> str:
     best = min((r.max_position for r in rows if math.isfinite(r.max_position) and r.name != baseline),
                default=None)
     for r in rows:
-        cls = " class='best'" if best is not None and r.max_position == best and r.name != baseline else ""
+        is_best = best is not None and r.name != baseline and r.max_position <= best * (1 + 1e-3)
+        cls = " class='best'" if is_best else ""
         note = f" <small>{_e(r.note)}</small>" if r.note else ""
         cells = [f"<th scope='row'>{_e(r.name)}{note}</th>",
                  f"<td>{_num(r.mean_position)}</td>", f"<td{cls}>{_num(r.max_position)}</td>"]

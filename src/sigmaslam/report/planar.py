@@ -191,7 +191,7 @@ def _verdicts(rows: dict[str, dict], filters: list[str]) -> list[str]:
             if not (math.isfinite(a) and math.isfinite(b)):
                 continue
             rel = (a - b) / b if b else float("nan")
-            word = "lower" if a < b else ("higher" if a > b else "equal")
+            word = "about equal" if abs(rel) < 0.005 else ("lower" if a < b else "higher")
             out.append(f"RSPKF {label} position error {a:.3f} m vs {other.upper()} {b:.3f} m: {word} "
                        f"({100 * rel:+.1f}%) on this run (one dataset, one seed).")
     return out

@@ -5,7 +5,7 @@
  *    "trajectories": [{"name": str, "color": "#rrggbb", "points": [[x,y,z],...], "dashed": bool}],
  *    "up": "z"}
  * Drag to rotate, wheel to zoom, shift-drag or right-drag to pan, double-click to reset.
- * Polygons are depth-sorted (painter's algorithm) under a perspective camera.
+ * Polygons are depth-sorted (painter's algorithm) under a perspective camera; paths are drawn on top.
  */
 (function () {
   "use strict";
@@ -30,7 +30,7 @@
 
     var view;
     function reset() {
-      view = { yaw: -0.6, pitch: 0.9, dist: 2.6 * radius, centre: centre0.slice() };
+      view = { yaw: -0.6, pitch: 0.75, dist: 1.9 * radius, centre: centre0.slice() };
     }
     reset();
 
@@ -91,14 +91,15 @@
           if (ok && pts.length >= 3) items.push({ kind: 0, pts: pts, depth: depth / pts.length, pl: pl });
         });
       }
+      items.sort(function (p, q) { return q.depth - p.depth; });
+      // paths are drawn over the planes (a path inside a building stays visible)
       trajs.forEach(function (t) {
         if (!show[t.name]) return;
         for (var i = 0; i + 1 < t.points.length; i++) {
           var a = project(cam, t.points[i], w, h), b = project(cam, t.points[i + 1], w, h);
-          if (a && b) items.push({ kind: 1, pts: [a, b], depth: (a[2] + b[2]) / 2 - 1e-6, t: t });
+          if (a && b) items.push({ kind: 1, pts: [a, b], t: t });
         }
       });
-      items.sort(function (p, q) { return q.depth - p.depth; });
       items.forEach(function (it) {
         ctx.beginPath();
         ctx.moveTo(it.pts[0][0], it.pts[0][1]);
