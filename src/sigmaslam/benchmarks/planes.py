@@ -1,0 +1,194 @@
+"""``sigmaslam bench planes``: plane extraction time and recall/precision on synthetic campus scans.
+
+Side by side on the same scans (about 20k points each, 2.5 cm range noise): sigmaslam's extractor
+on the scanner grid (organized) and on the bare cloud (kd-tree), and, when the optional ``open3d``
+is installed, Open3D's ``detect_planar_patches`` (normals by ``estimate_normals`` included in its
+time) and repeated ``segment_plane`` (RANSAC, peel off one plane at a time). Recall and precision
+are against the campus ground truth: the ray labels of every point and the true planes of
+``world.json`` (:mod:`sigmaslam.features.scoring`). Times are wall-clock medians per scan; the
+ratio column is the time relative to sigmaslam's organized extractor.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..features.extract import PlaneParams, extract_planes
+from ..features.scoring import ExtractionScore, planes_in_sensor_frame, score_extraction
+
+#: RANSAC inlier distance for segment_plane: 3 σ of the campus range noise (2.5 cm)
+RANSAC_DISTANCE = 0.075
+#: segment_plane stops after this many planes or when a plane has fewer than min_points inliers
+RANSAC_MAX_PLANES = 20
+RANSAC_ITERATIONS = 300
+
+
+@dataclass
+class CampusScan:
+    points: np.ndarray          # (N, 3) valid points, sensor frame, scanner order
+    grid_shape: tuple[int, int]
+    valid: np.ndarray           # (rows*cols,) bool
+    labels: np.ndarray          # (N,) ray labels
+    true_planes: dict           # label -> (n, d) in the sensor frame
+    groups: dict                # label -> coplanar group
+
+
+@dataclass
+class Extracted:
+    segments: list[np.ndarray]
+    normals: np.ndarray
+    offsets: np.ndarray
+
+
+def campus_scans(n_scans: int, seed: int = 0) -> list[CampusScan]:
+    """``n_scans`` scans spread evenly over the default 468-scan campus loop, with labels."""
+    from ..datasets.campus import campus_poses, simulate_scan
+    from ..datasets.campus_route import DEFAULT_SCANS
+    from ..datasets.campus_world import build_world
+    from ..datasets.laser import RotatingScanner
+    from ..datasets.raycast import NO_HIT
+
+    world = build_world(seed)
+    truth, _ = campus_poses(DEFAULT_SCANS, seed, world)
+    scanner = RotatingScanner()
+    n_w = np.array([p["n"] for p in world.planes])
+    d_w = np.array([p["d"] for p in world.planes])
+    groups = {int(p["id"]): int(p.get("group", p["id"])) for p in world.planes}
+    scans = []
+    for k in np.linspace(0, DEFAULT_SCANS - 1, n_scans).astype(int):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xBE4C, int(k)]))
+        pts, lab = simulate_scan(world, truth[k], rng, scanner)
+        ok = lab != NO_HIT
+        n_l, d_l = planes_in_sensor_frame(n_w, d_w, truth[k])
+        true = {int(p["id"]): (n_l[i], float(d_l[i])) for i, p in enumerate(world.planes)}
+        scans.append(CampusScan(pts[ok], scanner.grid_shape, ok, lab[ok].astype(np.int64), true, groups))
+    return scans
+
+
+def _ours(organized: bool, params: PlaneParams) -> Callable[[CampusScan], Extracted]:
+    def run(scan: CampusScan) -> Extracted:
+        found = extract_planes(scan.points, scan.grid_shape if organized else None,
+                               scan.valid if organized else None, params)
+        return Extracted([p.point_indices for p in found], np.array([p.normal for p in found]).reshape(-1, 3),
+                         np.array([p.d for p in found]))
+    return run
+
+
+def _open3d_patches(o3d, min_points: int) -> Callable[[CampusScan], Extracted]:
+    def run(scan: CampusScan) -> Extracted:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.points))
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+        boxes = pcd.detect_planar_patches(
+            normal_variance_threshold_deg=60, coplanarity_deg=75, outlier_ratio=0.75,
+            min_plane_edge_length=0.0, min_num_points=min_points,
+            search_param=o3d.geometry.KDTreeSearchParamKNN(knn=30))
+        segments, normals, offsets = [], [], []
+        for box in boxes:
+            n = np.asarray(box.R)[:, 2].copy()
+            d = -float(n @ np.asarray(box.center))
+            if d < 0:
+                n, d = -n, -d
+            segments.append(np.asarray(box.get_point_indices_within_bounding_box(pcd.points), dtype=np.int64))
+            normals.append(n)
+            offsets.append(d)
+        return Extracted(segments, np.array(normals).reshape(-1, 3), np.array(offsets))
+    return run
+
+
+def _open3d_ransac(o3d, min_points: int) -> Callable[[CampusScan], Extracted]:
+    def run(scan: CampusScan) -> Extracted:
+        o3d.utility.random.seed(0)
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.points))
+        remaining = np.arange(len(scan.points))
+        segments, normals, offsets = [], [], []
+        for _ in range(RANSAC_MAX_PLANES):
+            if len(remaining) < min_points:
+                break
+            model, inliers = pcd.segment_plane(RANSAC_DISTANCE, 3, RANSAC_ITERATIONS)
+            inliers = np.asarray(inliers, dtype=np.int64)
+            if len(inliers) < min_points:
+                break
+            n, d = np.asarray(model[:3], dtype=float), float(model[3])
+            s = np.linalg.norm(n)
+            n, d = n / s, d / s
+            if d < 0:
+                n, d = -n, -d
+            segments.append(remaining[inliers])
+            normals.append(n)
+            offsets.append(d)
+            pcd = pcd.select_by_index(inliers.tolist(), invert=True)
+            remaining = np.delete(remaining, inliers)
+        return Extracted(segments, np.array(normals).reshape(-1, 3), np.array(offsets))
+    return run
+
+
+def _evaluate(method: Callable[[CampusScan], Extracted], scans: list[CampusScan], repeats: int):
+    times, total = [], ExtractionScore()
+    method(scans[0])  # warm-up (imports, caches)
+    for scan in scans:
+        best = np.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            out = method(scan)
+            best = min(best, time.perf_counter() - start)
+        times.append(best)
+        total = total + score_extraction(out.segments, out.normals, out.offsets, scan.labels,
+                                         scan.true_planes, scan.groups)
+    return float(np.median(times)), total
+
+
+def run(quick: bool = False) -> str:
+    """Markdown table: per-scan time (median of the best of ``repeats``), ratio, recall, precision."""
+    from ..errors import MissingExtraError, require
+
+    n_scans, repeats = (4, 1) if quick else (24, 3)
+    scans = campus_scans(n_scans)
+    params = PlaneParams()
+    methods: list[tuple[str, Callable | None]] = [
+        ("sigmaslam, scanner grid (organized)", _ours(True, params)),
+        ("sigmaslam, bare cloud (kd-tree)", _ours(False, params)),
+    ]
+    note = ""
+    try:
+        o3d = require("open3d", "open3d", "the Open3D side of the planes benchmark")
+        methods += [
+            ("Open3D detect_planar_patches (+ normals)", _open3d_patches(o3d, params.min_points)),
+            (f"Open3D segment_plane ×≤{RANSAC_MAX_PLANES} (RANSAC {RANSAC_DISTANCE} m)",
+             _open3d_ransac(o3d, params.min_points)),
+        ]
+    except MissingExtraError as exc:
+        note = f"\nOpen3D rows missing: {exc}\n"
+        methods += [("Open3D detect_planar_patches", None), ("Open3D segment_plane (repeated)", None)]
+    mean_points = np.mean([len(s.points) for s in scans])
+    lines = [
+        f"### Plane extraction on {n_scans} synthetic campus scans "
+        f"({mean_points:.0f} points each on average, 2.5 cm range noise)",
+        "",
+        "| method | ms / scan | time ratio | recall | precision | fragments / scan | on clutter / scan "
+        "| normal error ° (median) | d error cm (median) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    base = None
+    for name, method in methods:
+        if method is None:
+            lines.append(f"| {name} | not installed | | | | | | | |")
+            continue
+        t, s = _evaluate(method, scans, repeats)
+        base = t if base is None else base
+        ang = np.median(s.angle_errors) if s.angle_errors else float("nan")
+        dist = 100 * np.median(s.distance_errors) if s.distance_errors else float("nan")
+        lines.append(
+            f"| {name} | {1e3 * t:.1f} | {t / base:.2f} | {s.recall:.2f} | {s.precision:.2f} "
+            f"| {s.fragments / n_scans:.1f} | {s.on_clutter / n_scans:.1f} | {ang:.2f} | {dist:.1f} |"
+        )
+    lines += [
+        "",
+        "Recall: visible true planes (≥ 100 labelled points; coplanar planes as one) matched by an "
+        "extracted plane (majority of its points on it, normal within 3°, d within 10 cm); precision: "
+        f"extracted planes that match. Fragments: extra matches of an already matched plane. {note}",
+    ]
+    return "\n".join(lines)
