@@ -11,6 +11,7 @@ import click
 BENCHMARKS: dict[str, str] = {
     "filters": "filters",
     "planar3d": "planar3d",
+    "planes": "planes",
     "slam2d": "slam2d",
 }
 
