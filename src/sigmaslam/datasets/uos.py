@@ -49,14 +49,22 @@ _SCAN_NAME = re.compile(r"^scan(\d+)\.3d$")
 _AUTO = "auto"
 
 
+# C is a signed permutation: (C p)_i = sign_i · p[axis_i], applied by indexing (exact, and far
+# faster than a matrix product on an (N, 3) array); Cᵀ undoes it
+_AXIS = np.argmax(np.abs(UOS_TO_RH), axis=1)
+_SIGN = UOS_TO_RH[np.arange(3), _AXIS]
+_AXIS_T = np.argmax(np.abs(UOS_TO_RH.T), axis=1)
+_SIGN_T = UOS_TO_RH.T[np.arange(3), _AXIS_T]
+
+
 def points_from_uos(p_cm: ArrayLike) -> Array:
     """3DTK points ``(N, 3)`` (cm, left-handed) → sigmaslam points (m, right-handed): ``0.01·C·p``."""
-    return np.asarray(p_cm, dtype=float) @ UOS_TO_RH.T / 100.0
+    return np.asarray(p_cm, dtype=float)[..., _AXIS] * _SIGN / 100.0
 
 
 def points_to_uos(p: ArrayLike) -> Array:
     """sigmaslam points ``(N, 3)`` (m, right-handed) → 3DTK points (cm, left-handed): ``100·Cᵀ·p``."""
-    return np.asarray(p, dtype=float) @ UOS_TO_RH * 100.0
+    return np.asarray(p, dtype=float)[..., _AXIS_T] * _SIGN_T * 100.0
 
 
 def matrix_from_uos(T_lh: ArrayLike) -> Array:
