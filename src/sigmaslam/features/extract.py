@@ -12,8 +12,8 @@ The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectoriz
 4. **splitting**: a segment whose plane fit is too thick (smoothly bent ground, two planes joined
    through a shallow edge) is cut into planes by a deterministic hypothesise-and-verify search over
    its own local planes (RANSAC-like, refined by least squares, kept connected);
-5. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
-6. **growing**: unassigned points next to a segment and on its plane join it;
+5. **growing**: unassigned points next to a segment and on its plane join it;
+6. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
 7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`),
    rejecting small, thick, curved (a quadratic explains the residuals) or thin-and-elongated
    segments (poles, trunks, tree crowns, scan-line streaks);
@@ -55,6 +55,7 @@ from .neighbourhoods import (
     grid_neighbours_of,
     knn_neighbourhoods,
     local_planes,
+    wrapping_axes,
 )
 from .noise import RangeNoise
 from .plane import PlaneFeature
@@ -345,7 +346,7 @@ def compact_labels(labels: IntArray) -> IntArray:
     return out
 
 
-# --- step 5: merging ------------------------------------------------------------------------------
+# --- step 6: merging ------------------------------------------------------------------------------
 
 def merge_coplanar_segments(
     points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
@@ -410,7 +411,7 @@ def merge_coplanar_segments(
     return compact_labels(out)
 
 
-# --- step 6: growing ------------------------------------------------------------------------------
+# --- step 5: growing ------------------------------------------------------------------------------
 
 def attach_neighbours(
     points: Array, neighbours: Callable[[IntArray], IntArray], labels: IntArray, noise: RangeNoise,
@@ -557,7 +558,7 @@ def extract_planes(
         noise = range_noise(p, local, params, params.window**2)
         local = widen_dense_windows(p, index, local, noise, params)
         local = narrow_at_edges(p, index, local, noise, params)
-        ei, ej = grid_edges(index)
+        ei, ej = grid_edges(index, wrapping_axes(p, index))
     else:
         table = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
         k_edge = min(table.shape[1], 9)
@@ -577,8 +578,8 @@ def extract_planes(
     graph = adjacency(len(p), i, j)
     labels = grow_regions(graph, params.min_points)
     labels = split_thick_segments(p, local, graph, labels, noise, params)   # step 4
-    labels = merge_coplanar_segments(p, labels, noise, params)              # step 5
-    labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 6
+    labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 5
+    labels = merge_coplanar_segments(p, labels, noise, params)              # step 6
     return segment_features(p, labels, noise, params)                       # steps 7-8
 
 

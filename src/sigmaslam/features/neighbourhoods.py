@@ -60,8 +60,43 @@ def grid_neighbourhoods(index: IntArray, window: int) -> IntArray:
     return padded[ri[:, None] + r + dr.reshape(1, -1), ci[:, None] + r + dc.reshape(1, -1)]
 
 
-def grid_edges(index: IntArray) -> tuple[IntArray, IntArray]:
-    """Pairs ``(i, j)`` of grid-adjacent points (right, down and both diagonals), both valid."""
+def wrapping_axes(points: Array, index: IntArray) -> tuple[bool, bool]:
+    """Whether the grid closes on itself along rows / columns (a scanner turning a full circle).
+
+    The last row (column) wraps onto the first when the median angle between their beam
+    directions is no more than 1.5 times the median angle between neighbouring rows (columns).
+    """
+    u = np.zeros((*index.shape, 3))
+    ok = index >= 0
+    u[ok] = points[index[ok]] / np.maximum(np.linalg.norm(points[index[ok]], axis=1), 1e-12)[:, None]
+
+    def median_angle(a: Array, b: Array, va: NDArray[np.bool_], vb: NDArray[np.bool_]) -> float:
+        m = va & vb
+        if not np.any(m):
+            return np.inf
+        return float(np.median(np.arccos(np.clip(np.einsum("...i,...i->...", a[m], b[m]), -1.0, 1.0))))
+
+    out = []
+    for axis in (0, 1):
+        if index.shape[axis] < 3:
+            out.append(False)
+            continue
+        uu, vv = (u, ok) if axis == 0 else (np.swapaxes(u, 0, 1), ok.T)
+        step = median_angle(uu[:-1], uu[1:], vv[:-1], vv[1:])
+        seam = median_angle(uu[-1], uu[0], vv[-1], vv[0])
+        out.append(bool(seam <= 1.5 * step))
+    return out[0], out[1]
+
+
+def grid_edges(index: IntArray, wrap: tuple[bool, bool] = (False, False)) -> tuple[IntArray, IntArray]:
+    """Pairs ``(i, j)`` of grid-adjacent points (right, down and both diagonals), both valid.
+
+    ``wrap`` = (rows, cols): also join the last row (column) to the first.
+    """
+    if wrap[0]:
+        index = np.vstack([index, index[:1]])
+    if wrap[1]:
+        index = np.hstack([index, index[:, :1]])
     pairs = []
     for a, b in (
         (index[:, :-1], index[:, 1:]),
