@@ -22,8 +22,12 @@ from ..errors import InputError
 
 
 def _numbers(s: str) -> list[float] | None:
+    toks = s.split()
+    # float() also reads "1_0" and non-ASCII digits, which numpy's parser (the fast path) rejects
+    if not all(tok.isascii() and "_" not in tok for tok in toks):
+        return None
     try:
-        return [float(tok) for tok in s.split()]
+        return [float(tok) for tok in toks]
     except ValueError:
         return None
 
@@ -57,7 +61,7 @@ def _header_lines(text: str) -> int:
 def _find_bad_line(path: str | os.PathLike[str], text: str, skip: int,
                    columns: Collection[int] | None, finite: bool) -> InputError:
     expected = None
-    for k, line in enumerate(text.splitlines()[skip:], start=skip + 1):
+    for k, line in enumerate(text.split("\n")[skip:], start=skip + 1):  # \n only, as numpy and editors
         s = _strip(line)
         if not s:
             continue
@@ -96,6 +100,8 @@ def read_numeric_table(path: str | os.PathLike[str], columns: Collection[int] | 
     """
     if text is None:
         text = read_text(path)
+    if "\r" in text:  # CRLF or old-Mac CR line endings: one line each, as editors show them
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     skip = _header_lines(text) if header else 0
     try:
         with warnings.catch_warnings():
@@ -108,6 +114,19 @@ def read_numeric_table(path: str | os.PathLike[str], columns: Collection[int] | 
     if (columns is not None and table.shape[1] not in columns) or (finite and not np.isfinite(table).all()):
         raise _find_bad_line(path, text, skip, columns, finite)
     return table
+
+
+def data_line_number(text: str, row: int, header: bool = False) -> int | None:
+    """The 1-based line of ``text`` holding data row ``row`` of :func:`read_numeric_table` (for messages)."""
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    skip = _header_lines("\n".join(lines)) if header else 0
+    seen = -1
+    for k, line in enumerate(lines[skip:], start=skip + 1):
+        if _strip(line):
+            seen += 1
+            if seen == row:
+                return k
+    return None
 
 
 def format_fixed(values: NDArray[np.float64], decimals: int) -> bytes:
