@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from ..geometry import make_pose, matrix_to_quaternion, quaternion_to_matrix
-from .text import read_numeric_table
+from .text import data_line_number, read_numeric_table, read_text
 
 Poses = NDArray[np.float64]
 
@@ -60,9 +60,22 @@ def kitti_rows_to_poses(rows: NDArray[np.float64]) -> Poses:
     return T
 
 
+def _check_quaternions(path: str | os.PathLike[str], rows: NDArray[np.float64], text: str) -> None:
+    """A TUM row's quaternion must have a usable norm (not zero, not overflowing): else no rotation."""
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(rows[:, 4:8], axis=1)
+    bad = np.flatnonzero(~(np.isfinite(norm) & (norm > 0.0)))
+    if bad.size:
+        raise InputError(path, "the quaternion qx qy qz qw has zero or overflowing norm",
+                         line=data_line_number(text, int(bad[0])))
+
+
 def read_tum(path: str | os.PathLike[str]) -> tuple[NDArray[np.float64], Poses]:
     """``(timestamps (N,), poses (N, 4, 4))`` of a TUM file."""
-    return tum_rows_to_poses(read_numeric_table(path, {TUM_COLUMNS}, header=False))
+    text = read_text(path)
+    rows = read_numeric_table(path, {TUM_COLUMNS}, header=False, text=text)
+    _check_quaternions(path, rows, text)
+    return tum_rows_to_poses(rows)
 
 
 def write_tum(path: str | os.PathLike[str], poses: ArrayLike, timestamps: ArrayLike | None = None) -> None:
@@ -88,8 +101,10 @@ def write_kitti(path: str | os.PathLike[str], poses: ArrayLike) -> None:
 
 def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
     """A TUM or KITTI file, told apart by its number of columns (8 or 12)."""
-    rows = read_numeric_table(path, {TUM_COLUMNS, KITTI_COLUMNS}, header=False)
+    text = read_text(path)
+    rows = read_numeric_table(path, {TUM_COLUMNS, KITTI_COLUMNS}, header=False, text=text)
     if rows.shape[1] == TUM_COLUMNS:
+        _check_quaternions(path, rows, text)
         t, T = tum_rows_to_poses(rows)
         return Trajectory(T, t, "tum")
     return Trajectory(kitti_rows_to_poses(rows), None, "kitti")
