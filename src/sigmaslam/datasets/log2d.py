@@ -96,7 +96,7 @@ def read_log2d(path: str | os.PathLike[str]) -> Log2D:
     path_s = os.fspath(path)
     try:
         with open(path_s, encoding="utf-8") as fh:
-            lines = fh.read().splitlines()
+            lines = fh.read().split("\n")  # universal newlines; \x0c, \u2028 ... are not line ends
     except FileNotFoundError:
         raise InputError(path_s, "no such file") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -97,7 +97,7 @@ def parse_map(text: str, path: str = "<map>") -> SimMap:
     landmarks: list[list[float]] = []
     waypoints: list[list[float]] = []
     start = [math.nan] * 3
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(text.replace("\r\n", "\n").replace("\r", "\n").split("\n"), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
