@@ -131,7 +131,11 @@ class SimConfig:
                 raise InputError(path, f"unknown sim setting {key!r} (known: {', '.join(names)})")
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise InputError(path, f"sim setting {key!r} must be a number, got {value!r}")
-            kwargs[key] = int(value) if key in ("loops", "max_steps") and value == int(value) else value
+            try:
+                whole = math.isfinite(value) and value == int(value)
+            except OverflowError:  # an integer too large for a float
+                raise InputError(path, f"sim setting {key!r} is out of range") from None
+            kwargs[key] = int(value) if key in ("loops", "max_steps") and whole else value
         try:
             return cls(**kwargs)
         except ParameterError as exc:
@@ -150,7 +154,9 @@ def load_config(path: str | os.PathLike[str]) -> SimConfig:
             data = tomllib.loads(raw.decode("utf-8"))
         else:
             data = json.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError:
+        raise InputError(path, "config file is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
         raise InputError(path, f"not a valid TOML file: {exc}") from None
     except json.JSONDecodeError as exc:
         raise InputError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
