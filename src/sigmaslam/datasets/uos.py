@@ -191,6 +191,21 @@ def read_metadata(folder: str | os.PathLike[str]) -> dict:
         raise InputError(path, f"cannot read metadata ({exc})") from exc
     if not isinstance(meta, dict):
         raise InputError(path, "metadata must be a JSON object")
+    for key in ("min_range", "max_range"):
+        value = meta.get(key, 0.0)
+        try:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            ok = number and 0.0 <= float(value) < np.inf
+        except OverflowError:
+            ok = False
+        if not ok:
+            raise InputError(path, f"{key} must be a finite number of metres >= 0, got {value!r:.40}")
+    shape = meta.get("grid_shape", [1, 1])
+    if not (isinstance(shape, list) and len(shape) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in shape)):
+        raise InputError(path, f"grid_shape must be [rows, cols] (two positive integers), got {shape!r:.40}")
+    if meta.get("min_range", MIN_RANGE) >= meta.get("max_range", MAX_RANGE):
+        raise InputError(path, "min_range must be smaller than max_range")
     return meta
 
 
