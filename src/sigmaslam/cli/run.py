@@ -55,7 +55,8 @@ def open_scans(path: Path):
               help="Motion model: exact SE(3) composition or the paper's additive Euler (eq 30).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Result folder (replaced atomically at the end).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the stochastic rule.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the stochastic rule.")
 @click.option("--max-scans", type=int, default=None, help="Process only the first N scans.")
 @click.option("--n-max", type=int, default=10, show_default=True, help="RSPKF iterations N_max.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")

@@ -33,6 +33,20 @@ def _read_config(path: Path) -> dict:
     unknown = sorted(set(data) - set(CONFIG_KEYS))
     if unknown:
         raise InputError(path, f"unknown setting(s) {', '.join(unknown)}; known: {', '.join(CONFIG_KEYS)}")
+    def number(v) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    for key, value in data.items():
+        if key in ("filter", "association", "mode"):
+            ok = isinstance(value, str)
+        elif key in ("seed", "n_max"):
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= 0
+        elif key.endswith("_noise"):
+            ok = isinstance(value, list) and all(number(v) for v in value)
+        else:
+            ok = number(value)
+        if not ok:
+            raise InputError(path, f"setting {key} has the wrong type: {value!r}")
     for key in ("control_noise", "observation_noise", "initial_noise"):
         if key in data:
             data[key] = tuple(float(v) for v in data[key])
@@ -51,7 +65,7 @@ def _read_config(path: Path) -> dict:
 @click.option("--initial-noise", default=None, help="initial pose x, y (m), θ (rad) standard deviations")
 @click.option("--wheelbase", type=float, default=None, help="bicycle wheelbase L in m for ODOM_STEER  [4]")
 @click.option("--max-dt", type=float, default=None, help="longest step for held commands, s  [0.1]")
-@click.option("--seed", type=int, default=None, help="seed of the stochastic rule  [0]")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="seed of the stochastic rule  [0]")
 @click.option("--config", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
               help="TOML file with any of the settings above (options given on the command line win)")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
