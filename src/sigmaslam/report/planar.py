@@ -192,6 +192,7 @@ def _verdicts(rows: dict[str, dict], filters: list[str]) -> list[str]:
                 continue
             rel = (a - b) / b if b else float("nan")
             word = "about equal" if abs(rel) < 0.005 else ("lower" if a < b else "higher")
+            pct = f"{100 * rel:+.1f}%" if abs(rel) >= 0.0005 else "±0.0%"
             out.append(f"RSPKF {label} position error {a:.3f} m vs {other.upper()} {b:.3f} m: {word} "
-                       f"({100 * rel:+.1f}%) on this run (one dataset, one seed).")
+                       f"({pct}) on this run (one dataset, one seed).")
     return out
