@@ -148,17 +148,15 @@ def format_fixed(values: NDArray[np.float64], decimals: int) -> bytes:
         raise ValueError("values too large for fixed-point formatting")
     dot = 1 if decimals else 0
     width = 1 + ndig + dot  # sign, digits, decimal point
-    digits = np.empty((n, k, ndig), dtype=np.uint8)  # digit j is the j-th least significant
-    rest = q.copy()
-    for j in range(ndig):  # a loop over the ≤ 18 digit positions, not over numbers
-        digits[..., j] = rest % 10
-        rest //= 10
     pow10 = 10 ** np.arange(ndig, dtype=np.int64)
-    nsig = np.maximum(decimals + 1, (q[..., None] >= pow10).sum(axis=-1))
-    j = np.arange(ndig)
+    nsig = np.maximum(decimals + 1, np.searchsorted(pow10, q, side="right"))  # digits shown
+    j = np.arange(ndig)  # digit j is the j-th least significant
     col = np.where(j < decimals, width - 1 - j, width - 1 - dot - j)
     out = np.full((n, k, width + 1), ord(" "), dtype=np.uint8)
-    out[..., col] = np.where(j < nsig[..., None], digits + ord("0"), ord(" "))
+    rest = q.astype(np.int32) if ndig <= 9 else q.copy()
+    for jj in range(ndig):  # a loop over the ≤ 18 digit positions, not over numbers
+        out[..., col[jj]] = np.where(jj < nsig, (rest % 10).astype(np.uint8) + ord("0"), ord(" "))
+        rest //= 10
     if decimals:
         out[..., width - 1 - decimals] = ord(".")
     neg = (v < 0) & (q > 0)
