@@ -8,7 +8,9 @@ alone, the result equals an uninterrupted run. Checkpoints live under a folder n
 fingerprint of the settings, so a study with other settings never mixes with them.
 
 :func:`write_study` writes ``summary.json``, the per-run results (``runs.csv`` and
-``runs/<filter>.npz``) and the figures into a folder (the CLI passes the temporary folder of
+``runs/<filter>.npz``: per-step errors and NEES, estimated paths, final maps) and the figures
+(``fig1_position_error.png``, ``fig2_map_paths.png``, ``fig3_nees.png``,
+``fig4_paired_difference.png``) into a folder (the CLI passes the temporary folder of
 :func:`~sigmaslam.outputs.atomic_output_dir`). Nothing here prints: progress goes to a callback.
 """
 
@@ -236,7 +238,10 @@ def write_study(
     (folder / "runs").mkdir(exist_ok=True)
     for name, r in results.items():
         p = folder / "runs" / f"{name}.npz"
-        np.savez_compressed(p, **r.to_arrays(), true_path=path.poses)
+        arrays = r.to_arrays()
+        for key in ("position_error", "heading_error", "nees"):  # per-step curves: float32 is plenty
+            arrays[key] = arrays[key].astype(np.float32)
+        np.savez_compressed(p, **arrays, true_path=path.poses)
         written.append(p)
     if figures:
         written += _figures(folder, settings, path, results, summary)
