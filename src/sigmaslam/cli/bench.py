@@ -9,6 +9,7 @@ import click
 
 #: benchmark name -> module under sigmaslam.benchmarks
 BENCHMARKS: dict[str, str] = {
+    "crlb": "crlb",
     "datasets": "datasets",
     "filters": "filters",
     "planar3d": "planar3d",
