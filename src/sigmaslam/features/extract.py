@@ -14,7 +14,8 @@ The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectoriz
    its own local planes (RANSAC-like, refined by least squares, kept connected);
 5. **growing**: unassigned points next to a segment and on its plane join it;
 6. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
-7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`),
+7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`)
+   after trimming the points off that plane,
    rejecting small, thick, curved (a quadratic explains the residuals) or thin-and-elongated
    segments (poles, trunks, tree crowns, scan-line streaks);
 8. **features**: normal oriented toward the sensor (d > 0), centroid, scatter, convex hull on the
@@ -48,10 +49,10 @@ from .fit import (
     plane_covariance,
 )
 from .neighbourhoods import (
+    GridMoments,
     LocalPlanes,
     grid_edges,
     grid_index,
-    grid_local_planes,
     grid_neighbours_of,
     knn_neighbourhoods,
     local_planes,
@@ -173,7 +174,7 @@ def range_noise(points: Array, local: LocalPlanes, params: PlaneParams, full: in
 
 
 def widen_dense_windows(
-    points: Array, index: IntArray, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
+    moments: GridMoments, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
 ) -> LocalPlanes:
     """Replace the local plane by a wider window's where the normal is too uncertain.
 
@@ -186,14 +187,14 @@ def widen_dense_windows(
         weak = np.flatnonzero(noise.along(local.normal) > limit * np.sqrt(local.eigenvalues[:, 1]))
         if len(weak) == 0:
             break
-        wide = grid_local_planes(points, index, window, subset=weak)
+        wide = moments.planes(window, subset=weak)
         for name in ("normal", "mean", "rms", "eigenvalues", "count"):
             getattr(local, name)[weak] = getattr(wide, name)
     return local
 
 
 def narrow_at_edges(
-    points: Array, index: IntArray, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
+    moments: GridMoments, local: LocalPlanes, noise: RangeNoise, params: PlaneParams,
 ) -> LocalPlanes:
     """Use the 3 × 3 window where the ``w × w`` one is not planar but the small one is.
 
@@ -205,7 +206,7 @@ def narrow_at_edges(
     bad = np.flatnonzero(~planar_points(local, noise.along(local.normal), params))
     if len(bad) == 0:
         return local
-    small = grid_local_planes(points, index, 3, subset=bad)
+    small = moments.planes(3, subset=bad)
     ok = planar_points(small, noise.along(small.normal, bad), params) & (small.count >= 6)
     for name in ("normal", "mean", "rms", "eigenvalues", "count"):
         getattr(local, name)[bad[ok]] = getattr(small, name)[ok]
@@ -446,6 +447,29 @@ def attach_neighbours(
 
 # --- step 7-8: fitting, rejection, features -------------------------------------------------------
 
+def trim_outliers(points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
+                  rounds: int = 2) -> IntArray:
+    """Drop the points farther than ``inlier_factor · σ_⊥`` from their segment's plane, refitting.
+
+    Region growing and merging can carry a fringe of another surface along (the first cells past
+    a shallow edge); trimming keeps each segment's fit to its own plane.
+    """
+    out = labels.copy()
+    for _ in range(rounds):
+        n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
+        if n_labels == 0:
+            break
+        fits = fit_planes_labelled(points, out, n_labels)
+        pos = np.flatnonzero(out >= 0)
+        lab = out[pos]
+        r = np.abs(np.einsum("ki,ki->k", points[pos], fits.normal[lab]) + fits.d[lab])
+        far = r > params.inlier_factor * noise.along(fits.normal[lab], pos)
+        if not np.any(far):
+            break
+        out[pos[far]] = -1
+    return compact_labels(out)
+
+
 def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
     """Convex hull of a segment in plane coordinates, lifted back onto the plane; and its area."""
     e1, e2 = fit.eigenvectors[m, :, 2], fit.eigenvectors[m, :, 1]
@@ -551,13 +575,15 @@ def extract_planes(
     if grid_shape is not None:
         index = grid_index(len(p), tuple(grid_shape), None if valid is None else np.asarray(valid))
 
-        def neighbours(ids: IntArray) -> IntArray:
-            return grid_neighbours_of(index, ids, 3)
+        moments = GridMoments(p, index)
 
-        local = grid_local_planes(p, index, params.window)                 # step 2
+        def neighbours(ids: IntArray) -> IntArray:
+            return grid_neighbours_of(index, ids, 3, moments.where)
+
+        local = moments.planes(params.window)                              # step 2
         noise = range_noise(p, local, params, params.window**2)
-        local = widen_dense_windows(p, index, local, noise, params)
-        local = narrow_at_edges(p, index, local, noise, params)
+        local = widen_dense_windows(moments, local, noise, params)
+        local = narrow_at_edges(moments, local, noise, params)
         ei, ej = grid_edges(index, wrapping_axes(p, index))
     else:
         table = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
@@ -580,6 +606,7 @@ def extract_planes(
     labels = split_thick_segments(p, local, graph, labels, noise, params)   # step 4
     labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 5
     labels = merge_coplanar_segments(p, labels, noise, params)              # step 6
+    labels = trim_outliers(p, labels, noise, params)                        # step 7
     return segment_features(p, labels, noise, params)                       # steps 7-8
 
 

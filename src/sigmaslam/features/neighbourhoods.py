@@ -195,48 +195,60 @@ def local_planes(points: Array, neighbours: IntArray) -> LocalPlanes:
     return _planes_from_moments(points, count, mean_rel, S)
 
 
-def _box_sum(a: Array, r: int) -> Array:
-    """Sums of ``a`` (``(rows, cols, ...)``) over ``(2r+1) × (2r+1)`` windows, zero outside."""
-    rows, cols = a.shape[:2]
-    c = np.zeros((rows + 2 * r + 1, *a.shape[1:]))
-    np.cumsum(a, axis=0, out=c[r + 1:r + 1 + rows])
-    c[r + 1 + rows:] = c[r + rows]
-    a = c[2 * r + 1:] - c[:rows]
-    c = np.zeros((rows, cols + 2 * r + 1, *a.shape[2:]))
-    np.cumsum(a, axis=1, out=c[:, r + 1:r + 1 + cols])
-    c[:, r + 1 + cols:] = c[:, r + cols:r + cols + 1]
-    return c[:, 2 * r + 1:] - c[:, :cols]
+class GridMoments:
+    """Integral images of the point moments of an organized scan: any window's sums in O(1).
+
+    Channels: count, ``Σq`` (3) and ``Σqqᵀ`` (6) with ``q = p − o`` about the scan's mean point
+    ``o`` (so the sums stay small); a ``w × w`` window's sums are four lookups of the integral
+    image, so local planes at several window sizes cost one pass over the grid plus O(1) per point.
+    """
+
+    def __init__(self, points: Array, index: IntArray):
+        self.points = points
+        self.index = index
+        self.rows, self.cols = index.shape
+        flat = index.reshape(-1)
+        cells = np.flatnonzero(flat >= 0)
+        self.origin = points.mean(axis=0) if len(points) else np.zeros(3)
+        q = points[flat[cells]] - self.origin
+        g = np.zeros((self.rows * self.cols, 10))
+        g[cells, 0] = 1.0
+        g[cells, 1:4] = q
+        g[cells, 4:10] = q[:, [0, 0, 0, 1, 1, 2]] * q[:, [0, 1, 2, 1, 2, 2]]
+        integral = np.zeros((self.rows + 1, self.cols + 1, 10))
+        np.cumsum(g.reshape(self.rows, self.cols, 10), axis=0, out=integral[1:, 1:])
+        np.cumsum(integral[1:, 1:], axis=1, out=integral[1:, 1:])
+        self.integral = integral
+        self.where = cell_of_points(index)
+
+    def planes(self, window: int, subset: IntArray | None = None) -> LocalPlanes:
+        """Local planes of the ``window × window`` windows around the points ``subset`` (all)."""
+        ids = np.arange(len(self.points)) if subset is None else np.asarray(subset, dtype=np.int64)
+        r = window // 2
+        ri, ci = np.divmod(self.where[ids], self.cols)
+        r0, r1 = np.maximum(ri - r, 0), np.minimum(ri + r + 1, self.rows)
+        c0, c1 = np.maximum(ci - r, 0), np.minimum(ci + r + 1, self.cols)
+        I = self.integral
+        box = I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
+        count = np.rint(box[:, 0])
+        k = np.maximum(count, 1.0)
+        total = box[:, 1:4]
+        mean = total / k[:, None]
+        sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
+        S = sec[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+        p = self.points[ids]
+        return _planes_from_moments(p, count, mean + self.origin - p, S)
 
 
 def grid_local_planes(
     points: Array, index: IntArray, window: int, subset: IntArray | None = None
 ) -> LocalPlanes:
-    """:func:`local_planes` over ``window × window`` grid windows, from box-filtered moments.
+    """:func:`local_planes` over ``window × window`` grid windows (see :class:`GridMoments`).
 
-    Moments are taken about the scan's mean point (so sums stay small) and centred per window:
-    ``S = Σ qqᵀ − (Σq)(Σq)ᵀ / K``. With ``subset`` (point indices) only those points' planes are
-    solved (the box sums are still formed over the whole grid, which is cheap).
+    Moments are centred per window: ``S = Σ qqᵀ − (Σq)(Σq)ᵀ / K``. With ``subset`` (point
+    indices) only those points' planes are solved.
     """
-    rows, cols = index.shape
-    flat_index = index.reshape(-1)
-    cells = np.flatnonzero(flat_index >= 0)
-    origin = points.mean(axis=0) if len(points) else np.zeros(3)
-    q = points[flat_index[cells]] - origin
-    g = np.zeros((rows * cols, 10))
-    g[cells, 0] = 1.0
-    g[cells, 1:4] = q
-    g[cells, 4:10] = q[:, [0, 0, 0, 1, 1, 2]] * q[:, [0, 1, 2, 1, 2, 2]]
-    box = _box_sum(g.reshape(rows, cols, 10), window // 2).reshape(-1, 10)
-    where = cell_of_points(index)
-    ids = np.arange(len(points)) if subset is None else np.asarray(subset, dtype=np.int64)
-    box = box[where[ids]]
-    count = box[:, 0]
-    k = np.maximum(count, 1.0)
-    total = box[:, 1:4]
-    mean = total / k[:, None]
-    sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
-    S = sec[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-    return _planes_from_moments(points[ids], count, mean + origin - points[ids], S)
+    return GridMoments(points, index).planes(window, subset)
 
 
 def cell_of_points(index: IntArray) -> IntArray:
@@ -248,11 +260,17 @@ def cell_of_points(index: IntArray) -> IntArray:
     return where
 
 
-def grid_neighbours_of(index: IntArray, ids: IntArray, window: int = 3) -> IntArray:
-    """``(len(ids), window²)`` grid-window neighbour table of the points ``ids`` only (−1 padded)."""
+def grid_neighbours_of(
+    index: IntArray, ids: IntArray, window: int = 3, where: IntArray | None = None
+) -> IntArray:
+    """``(len(ids), window²)`` grid-window neighbour table of the points ``ids`` only (−1 padded).
+
+    ``where`` is :func:`cell_of_points` of ``index`` when already known.
+    """
     r = window // 2
     rows, cols = index.shape
-    ri, ci = np.divmod(cell_of_points(index)[ids], cols)
+    where = cell_of_points(index) if where is None else where
+    ri, ci = np.divmod(where[ids], cols)
     offs = np.arange(-r, r + 1)
     dr, dc = np.meshgrid(offs, offs, indexing="ij")
     rr = ri[:, None] + dr.reshape(1, -1)
