@@ -77,8 +77,9 @@ def test_world_planes_are_consistent(world):
     for p in planes:
         n, d, poly = np.array(p["n"]), p["d"], np.array(p["polygon"])
         assert abs(np.linalg.norm(n) - 1.0) < 1e-12
-        if p["kind"] != "ground":
-            np.testing.assert_allclose(poly @ n + d, 0.0, atol=1e-5)
+        np.testing.assert_allclose(poly @ n + d, 0.0, atol=1e-5)
+        newell = np.cross(poly, np.roll(poly, -1, axis=0)).sum(axis=0)  # twice the area times the normal
+        assert newell @ n > 0.0 and np.linalg.norm(newell) / 2 == pytest.approx(p["area"], rel=1e-6)
     by_name = {p["name"]: p for p in planes}
     # B1 and B2 share their south façade plane 8 m apart; S1 and S2 their north one
     assert by_name["B1 south"]["group"] == by_name["B2 south"]["group"]

@@ -109,7 +109,10 @@ def _ground_patches() -> list[tuple[float, float, float, float]]:
 
 
 def _plane_entry(pid: int, kind: str, name: str, n: Array, point: Array, polygon: Array) -> dict:
+    """A ``world.json`` plane; the polygon is turned counter-clockwise as seen from the side n faces."""
     n = n / np.linalg.norm(n)
+    if np.cross(polygon, np.roll(polygon, -1, axis=0)).sum(axis=0) @ n < 0.0:  # Newell's normal
+        polygon = polygon[::-1]
     return {
         "id": pid,
         "kind": kind,
@@ -158,8 +161,6 @@ class _Builder:
                 b = mid + other_half * other_vec * sign
                 za, zb = self.world.ground_height(a[0], a[1]), self.world.ground_height(b[0], b[1])
                 poly = np.array([[a[0], a[1], za], [b[0], b[1], zb], [b[0], b[1], top], [a[0], a[1], top]])
-                if sign < 0:
-                    poly = poly[::-1]
                 side = {"x": ("west", "east"), "y": ("south", "north")}[tag][int(sign > 0)]
                 labels.append(self.plane(kind, f"{name} {side}", n, mid, poly))
         corners = np.array(
