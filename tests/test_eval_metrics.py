@@ -112,6 +112,10 @@ def test_nees_closed_form_and_chi2_distribution():
     np.testing.assert_allclose(M.nees(np.ones((2, 2)), np.zeros(2), Ps), [2.0, 0.5])
     with pytest.raises(ParameterError):
         M.nees([1.0, 0.0], [0.0, 0.0], np.diag([1.0, -1.0]))
+    # singular steps → NaN on request, the others still computed
+    Ps = np.stack([np.zeros((2, 2)), 4 * np.eye(2), np.diag([1.0, 0.0])])
+    v = M.nees(np.ones((3, 2)), np.zeros(2), Ps, singular="nan")
+    assert np.isnan(v[0]) and v[1] == pytest.approx(0.5) and np.isnan(v[2])
 
 
 def test_chi2_band_values():

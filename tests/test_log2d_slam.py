@@ -129,3 +129,14 @@ def test_cli_reports_bad_log_line(tmp_path, capsys):
                             odometry_u=np.array([[1.0, 0.0]])))
     assert main(["slam2d", str(good), "--filter", "pf", "--out", str(tmp_path / "o")]) == 2
     assert "unknown filter" in capsys.readouterr().err
+
+
+def test_noise_values_are_checked_and_exact_initial_pose_is_allowed(example):
+    with pytest.raises(ParameterError, match="observation noise"):
+        run_slam2d(example, Slam2DSettings(filter="ekf", observation_noise=(0.0, 0.01)))
+    with pytest.raises(ParameterError, match="control noise"):
+        run_slam2d(example, Slam2DSettings(filter="ekf", control_noise=(float("nan"), 0.01)))
+    res = run_slam2d(example, Slam2DSettings(filter="ekf", initial_noise=(0.0, 0.0, 0.0)))
+    m = evaluate_slam2d(example, res)
+    assert m["per_step"]["nees"][0] != m["per_step"]["nees"][0]  # NaN where P_vv = 0 (t = 0)
+    assert 1.0 < m["nees"]["time_average"] < 6.0

@@ -40,9 +40,9 @@ def ensure_campus(scans: int | None, seed: int, cache: Path | None) -> Path:
 @click.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results/demo"),
               show_default=True, help="Result folder: report.html and the run folders (runs/).")
-@click.option("--scans", type=int, default=None,
+@click.option("--scans", type=click.IntRange(min=2), default=None,
               help="Number of campus scans to use  [default: the whole campus, 468]")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the stochastic rule (the campus itself is the cached default one).")
 @click.option("--filters", default="all", show_default=True, help="'all' or a list like ukf,rspkf.")
 @click.option("--cache", type=click.Path(file_okay=False, path_type=Path), default=None,

@@ -244,38 +244,53 @@ def relative_pose_error(T_est: ArrayLike, T_true: ArrayLike, delta: int = 1) -> 
 
 # --------------------------------------------------------------------------- NEES / NIS
 
-def _quadratic_form(e: Array, P: Array) -> Array:
-    """eᵀ P⁻¹ e over leading axes, by a Cholesky solve (no explicit inverse)."""
+def _quadratic_form(e: Array, P: Array, singular: str = "raise") -> Array:
+    """eᵀ P⁻¹ e over leading axes, by a Cholesky solve (no explicit inverse).
+
+    ``singular="nan"`` gives NaN where P is not positive definite instead of raising.
+    """
     if P.shape[-2:] != (e.shape[-1], e.shape[-1]):
         raise ParameterError(f"covariance shape {P.shape} does not match error shape {e.shape}")
+    if singular not in ("raise", "nan"):
+        raise ParameterError(f"singular must be 'raise' or 'nan', got {singular!r}")
     P = 0.5 * (P + np.swapaxes(P, -1, -2))
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError as exc:
-        raise ParameterError("covariance is not positive definite; NEES/NIS undefined") from exc
     shape = np.broadcast_shapes(e.shape[:-1], P.shape[:-2])
     e_b = np.broadcast_to(e, (*shape, e.shape[-1]))
-    L_b = np.broadcast_to(L, (*shape, *L.shape[-2:]))
-    y = np.linalg.solve(L_b, e_b[..., None])[..., 0]
+    P_b = np.broadcast_to(P, (*shape, *P.shape[-2:]))
+    try:
+        L = np.linalg.cholesky(P_b)
+    except np.linalg.LinAlgError as exc:
+        if singular == "raise":
+            raise ParameterError("covariance is not positive definite; NEES/NIS undefined") from exc
+        vals = np.linalg.eigvalsh(P_b)
+        ok = vals[..., 0] > 1e-12 * np.maximum(np.abs(vals[..., -1]), 1e-300)
+        out = np.full(shape, np.nan)
+        if np.any(ok):
+            out[ok] = _quadratic_form(e_b[ok], P_b[ok])
+        return out
+    y = np.linalg.solve(L, e_b[..., None])[..., 0]
     return np.sum(y * y, axis=-1)
 
 
-def nees(x_est: ArrayLike, x_true: ArrayLike, P: ArrayLike, angle_indices: Sequence[int] = ()) -> Array:
+def nees(x_est: ArrayLike, x_true: ArrayLike, P: ArrayLike, angle_indices: Sequence[int] = (),
+         singular: str = "raise") -> Array:
     """Normalized estimation error squared ε = (x̂ − x)ᵀ P⁻¹ (x̂ − x), with angles wrapped.
 
     ``x_est``, ``x_true`` ``(..., n)`` and ``P`` ``(..., n, n)`` broadcast together; pass the block
     of interest (e.g. the vehicle position, or the 6-DoF pose with ``angle_indices=(3, 4, 5)``).
+    A P that is not positive definite raises :class:`ParameterError`, or gives NaN at that step
+    with ``singular="nan"`` (e.g. an exactly known initial pose).
     """
     e = state_error(x_est, x_true, angle_indices)
-    return _quadratic_form(e, np.asarray(P, dtype=float))
+    return _quadratic_form(e, np.asarray(P, dtype=float), singular)
 
 
-def nis(innovation: ArrayLike, S: ArrayLike) -> Array:
+def nis(innovation: ArrayLike, S: ArrayLike, singular: str = "raise") -> Array:
     """Normalized innovation squared νᵀ S⁻¹ ν of innovations ``(..., k)`` with covariances ``(..., k, k)``.
 
     Pass innovations already formed with the observation model's residual (angles wrapped).
     """
-    return _quadratic_form(np.asarray(innovation, dtype=float), np.asarray(S, dtype=float))
+    return _quadratic_form(np.asarray(innovation, dtype=float), np.asarray(S, dtype=float), singular)
 
 
 def chi2_band(dof: int, n_runs: int = 1, confidence: float = 0.95) -> tuple[float, float]:

@@ -157,6 +157,12 @@ def _resolve(log: Log2D, settings: Slam2DSettings) -> Slam2DSettings:
                              f"got {len(s.control_noise)}")
     if len(s.observation_noise) != 2 or len(s.initial_noise) != 3:
         raise ParameterError("observation noise needs 2 values (range, bearing), initial noise 3 (x, y, θ)")
+    checks = (("control", s.control_noise, False), ("observation", s.observation_noise, True),
+              ("initial", s.initial_noise, False))
+    for name, vals, positive in checks:
+        if not all(math.isfinite(v) and (v > 0.0 if positive else v >= 0.0) for v in vals):
+            bound = "> 0" if positive else ">= 0"
+            raise ParameterError(f"{name} noise standard deviations must be finite and {bound}, got {vals}")
     if not s.max_dt > 0.0 or not s.wheelbase > 0.0:
         raise ParameterError("max_dt and wheelbase must be > 0")
     return s
@@ -291,7 +297,7 @@ def evaluate_slam2d(log: Log2D, result: Slam2DResult) -> dict | None:
     e_pos = M.position_error_norm(est[:, :2], truth[:, :2])
     e_head = M.heading_error(est[:, 2], truth[:, 2])
     ape = M.absolute_pose_error(M.planar_pose(est), M.planar_pose(truth))
-    nees_values = M.nees(est, truth, cov, angle_indices=(2,))
+    nees_values = M.nees(est, truth, cov, angle_indices=(2,), singular="nan")
     nees = M.nees_summary(nees_values, dof=3)
     out: dict = {
         "n_truth": int(truth.shape[0]),
