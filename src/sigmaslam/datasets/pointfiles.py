@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from .base import ScanPoints, range_mask
-from .text import read_numeric_table, read_text
+from .text import format_exact, read_numeric_table, read_text
 
 Array = NDArray[np.float64]
 
@@ -228,7 +228,7 @@ def write_ply(path: str | os.PathLike[str], points: ArrayLike, binary: bool = Tr
     if binary:
         body = xyz.astype("<f8").tobytes()
     else:
-        body = "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()).encode("ascii")
+        body = format_exact(xyz).encode("ascii")
     Path(path).write_bytes(header.encode("ascii") + body)
 
 
@@ -245,11 +245,11 @@ def write_pcd(path: str | os.PathLike[str], points: ArrayLike, binary: bool = Tr
     if binary:
         body = xyz.astype("<f8").tobytes()
     else:
-        body = "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()).encode("ascii")
+        body = format_exact(xyz).encode("ascii")
     Path(path).write_bytes(header.encode("ascii") + body)
 
 
 def write_xyz(path: str | os.PathLike[str], points: ArrayLike) -> None:
     """Write points ``(N, 3)`` as ``x y z`` lines (exact round-trip floats)."""
     xyz = np.asarray(points, dtype=float).reshape(-1, 3)
-    Path(path).write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in xyz.tolist()), encoding="utf-8")
+    Path(path).write_text(format_exact(xyz), encoding="utf-8")

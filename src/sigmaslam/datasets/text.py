@@ -16,7 +16,7 @@ from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 
@@ -127,6 +127,16 @@ def data_line_number(text: str, row: int, header: bool = False) -> int | None:
             if seen == row:
                 return k
     return None
+
+
+def format_exact(rows: ArrayLike) -> str:
+    """Rows of numbers as text lines, values in Python's shortest round-trip form, single spaces.
+
+    What is written reads back bit for bit (``float(repr(x)) == x``); evo and 3DTK split on spaces.
+    """
+    table = np.asarray(rows, dtype=float)
+    table = table.reshape(1, -1) if table.ndim == 1 else table
+    return "".join(" ".join(map(repr, row)) + "\n" for row in table.tolist())
 
 
 def format_fixed(values: NDArray[np.float64], decimals: int) -> bytes:

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from ..geometry import make_pose, matrix_to_quaternion, quaternion_to_matrix
-from .text import data_line_number, read_numeric_table, read_text
+from .text import data_line_number, format_exact, read_numeric_table, read_text
 
 Poses = NDArray[np.float64]
 
@@ -43,8 +43,7 @@ def _check_poses(poses: ArrayLike) -> Poses:
 
 
 def _write_rows(path: str | os.PathLike[str], rows: NDArray[np.float64], header: str = "") -> None:
-    lines = [" ".join(map(repr, row)) for row in rows.tolist()]
-    Path(path).write_text(header + "".join(line + "\n" for line in lines), encoding="utf-8")
+    Path(path).write_text(header + format_exact(rows), encoding="utf-8")
 
 
 def tum_rows_to_poses(rows: NDArray[np.float64]) -> tuple[NDArray[np.float64], Poses]:

@@ -30,7 +30,7 @@ from ..geometry import UOS_TO_RH, make_pose, matrix_to_xyz_euler, xyz_euler_to_m
 from .base import ScanDataset, ScanPoints, check_range_limits, range_mask
 from .grid import detect_grid
 from .scan import Scan
-from .text import format_fixed, read_numeric_table
+from .text import format_exact, format_fixed, read_numeric_table
 from .trajectory import scan_ground_truth
 
 Array = NDArray[np.float64]
@@ -153,8 +153,7 @@ def write_points(path: str | os.PathLike[str], points: ArrayLike, decimals: int 
     """
     p_cm = points_to_uos(np.asarray(points, dtype=float).reshape(-1, 3))
     if decimals is None:
-        text = "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in p_cm.tolist())
-        Path(path).write_text(text, encoding="utf-8")
+        Path(path).write_text(format_exact(p_cm), encoding="utf-8")
     else:
         Path(path).write_bytes(format_fixed(p_cm, decimals))
 
@@ -162,8 +161,7 @@ def write_points(path: str | os.PathLike[str], points: ArrayLike, decimals: int 
 def write_pose(path: str | os.PathLike[str], pose: ArrayLike) -> None:
     """Write a 4×4 pose (sigmaslam frame) as a ``.pose`` file (cm; degrees, ``R = Rx Ry Rz``)."""
     t_cm, theta = pose_to_uos(np.asarray(pose, dtype=float))
-    Path(path).write_text(" ".join(map(repr, t_cm.tolist())) + "\n"
-                          + " ".join(map(repr, theta.tolist())) + "\n", encoding="utf-8")
+    Path(path).write_text(format_exact([t_cm, theta]), encoding="utf-8")
 
 
 def write_frames(path: str | os.PathLike[str], poses: ArrayLike, tags: ArrayLike | None = None) -> None:
@@ -171,8 +169,9 @@ def write_frames(path: str | os.PathLike[str], poses: ArrayLike, tags: ArrayLike
     T_lh = matrix_to_uos(np.asarray(poses, dtype=float).reshape(-1, 4, 4))
     tags = np.zeros(T_lh.shape[0], dtype=int) if tags is None else np.asarray(tags, dtype=int)
     cols = np.swapaxes(T_lh, 1, 2).reshape(-1, 16)
-    lines = [" ".join(map(repr, row)) + f" {int(tag)}\n" for row, tag in zip(cols.tolist(), tags.tolist())]
-    Path(path).write_text("".join(lines), encoding="utf-8")
+    lines = format_exact(cols).splitlines()
+    Path(path).write_text("".join(f"{line} {int(tag)}\n" for line, tag in zip(lines, tags.tolist())),
+                          encoding="utf-8")
 
 
 def scan_file_name(number: int, suffix: str = ".3d") -> str:
