@@ -312,6 +312,10 @@ def test_bad_inputs_raise_parameter_errors():
     bad = ObservationSchedule(np.array([5]), [np.array([0])], np.array([[5.0, 1.0]]))
     with pytest.raises(ParameterError, match="observation steps"):
         posterior_crlb(poses, controls, bad, *args, np.eye(3))
+    for visible in ([np.array([1])], [np.array([0, 0])]):
+        with pytest.raises(ParameterError, match="distinct indices"):
+            posterior_crlb(poses, controls, ObservationSchedule(np.array([1]), visible, sched.landmarks),
+                           *args, np.eye(3))
     res = posterior_crlb(poses, controls, sched, *args, np.eye(3))
     with pytest.raises(ParameterError, match="position errors"):
         rmse_to_bound(np.zeros((4, 7)), res)

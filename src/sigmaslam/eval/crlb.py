@@ -276,6 +276,10 @@ def posterior_crlb(
         raise ParameterError("observation steps must be indices 0..N of the path, one per visible list")
     if np.any(np.diff(steps) <= 0):
         raise ParameterError("observation steps must be strictly increasing")
+    for v in sched.visible:
+        v = np.asarray(v).reshape(-1)
+        if v.size and (v.min() < 0 or v.max() >= L or len(np.unique(v)) != v.size):
+            raise ParameterError(f"visible landmarks must be distinct indices 0..{L - 1}, got {v.tolist()}")
     known = isinstance(landmark_prior, str)
     if known and landmark_prior != "known":
         raise ParameterError(f"landmark_prior must be None, a covariance or 'known', got {landmark_prior!r}")
