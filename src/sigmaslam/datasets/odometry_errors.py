@@ -8,7 +8,8 @@ From the true relative motions ``U_k = T_{k-1}⁻¹ T_k`` (see
 
 with a scale bias s (the wheels read long), a yaw bias b_k per metre driven that drifts as a
 random walk ``b_k = b_{k-1} + N(0, σ_b²)``, Student-t noise e (heavy tails, ``dof`` degrees of
-freedom; translation noise larger forward than sideways or up) and occasional slips (a Bernoulli
+freedom; translation noise larger forward than sideways or up, roll and pitch noise smaller than
+yaw noise, as an inclinometer-aided platform has) and occasional slips (a Bernoulli
 event with a large Gaussian forward and yaw error). The ``.pose`` files hold the dead-reckoned
 poses ``T̃_k = T̃_{k-1} Ũ_k`` from ``T̃_0 = T_0``, so their error grows over the loop.
 """
@@ -33,7 +34,8 @@ class OdometryErrorModel:
     yaw_bias: float = float(np.deg2rad(0.09))  # rad per metre driven, at the start
     yaw_bias_walk: float = float(np.deg2rad(0.002))  # random-walk step of the yaw bias per scan
     translation_noise: float = 0.008  # Student-t scale, forward (half of it sideways and up)
-    rotation_noise: float = float(np.deg2rad(0.08))  # Student-t scale of roll, pitch, yaw errors
+    rotation_noise: float = float(np.deg2rad(0.08))  # Student-t scale of the yaw error
+    attitude_noise: float = float(np.deg2rad(0.02))  # Student-t scale of the roll and pitch errors
     dof: float = 3.0
     slip_rate: float = 0.03
     slip_translation: float = 0.06
@@ -47,7 +49,8 @@ class OdometryErrorModel:
         dist = np.linalg.norm(dt, axis=1)
         bias = self.yaw_bias + np.cumsum(rng.normal(0.0, self.yaw_bias_walk, k))
         e_t = self.translation_noise * rng.standard_t(self.dof, (k, 3)) * np.array([1.0, 0.5, 0.5])
-        e_r = self.rotation_noise * rng.standard_t(self.dof, (k, 3))
+        e_r = rng.standard_t(self.dof, (k, 3)) * np.array([self.attitude_noise, self.attitude_noise,
+                                                             self.rotation_noise])
         slip = rng.random(k) < self.slip_rate
         slip_t = np.where(slip, rng.normal(0.0, self.slip_translation, k), 0.0)
         slip_yaw = np.where(slip, rng.normal(0.0, self.slip_yaw, k), 0.0)
