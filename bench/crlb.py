@@ -54,13 +54,13 @@ def main() -> None:
           f"final {b[-1]:.3f} m; heading bound time-RMS "
           f"{np.degrees(np.sqrt(np.mean(bound.heading_bound[1:] ** 2))):.3f}°.\n")
     print("| filter | RMSE time-RMS (m) | bound time-RMS (m) | RMSE / bound (time-RMS) | mean of RMSE_k/b_k "
-          "| max | final | steps with RMSE_k < b_k |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+          "| max | final | steps with RMSE_k < b_k | heading RMSE / bound (time-RMS) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results.items():
-        s = rmse_to_bound(r.position_error, bound)
+        s = rmse_to_bound(r.position_error, bound, heading_error=r.heading_error)
         print(f"| {name} | {s['rmse_rms']:.3f} | {s['bound_rms']:.3f} | {s['ratio_rms']:.3f} | "
               f"{s['ratio_mean']:.3f} | {s['ratio_max']:.3f} | {s['ratio_final']:.3f} | "
-              f"{100 * s['fraction_below_bound']:.1f}% |")
+              f"{100 * s['fraction_below_bound']:.1f}% | {s['heading_ratio_rms']:.3f} |")
 
 
 if __name__ == "__main__":

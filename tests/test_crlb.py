@@ -289,9 +289,14 @@ def test_bound_is_below_the_filters_rmse(small, name):
     se = per_run.std(ddof=1) / math.sqrt(runs)
     assert per_run.mean() + 2.5 * se > b2
     assert per_run.mean() < 2.0 * b2
-    ratio = rmse_to_bound(out.position_error, res)
+    ratio = rmse_to_bound(out.position_error, res, heading_error=out.heading_error)
     assert ratio["ratio_rms"] == pytest.approx(math.sqrt(per_run.mean() / b2), rel=1e-9)
     assert ratio["runs"] == runs
+    # the heading bound holds the same way (its errors are even more correlated over time)
+    h_per_run = (out.heading_error[:, 1:] ** 2).mean(axis=1)
+    hb2 = float(np.mean(res.heading_bound[1:] ** 2))
+    assert h_per_run.mean() + 2.5 * h_per_run.std(ddof=1) / math.sqrt(runs) > hb2
+    assert ratio["heading_ratio_rms"] == pytest.approx(math.sqrt(h_per_run.mean() / hb2), rel=1e-9)
 
 
 # --------------------------------------------------------------------------- inputs

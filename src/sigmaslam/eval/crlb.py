@@ -421,7 +421,12 @@ def crlb_for_simulation(
     )
 
 
-def rmse_to_bound(position_error: ArrayLike, result: CrlbResult, skip: int = 1) -> dict[str, float]:
+def rmse_to_bound(
+    position_error: ArrayLike,
+    result: CrlbResult,
+    skip: int = 1,
+    heading_error: ArrayLike | None = None,
+) -> dict[str, float]:
     """How far a filter's position RMSE is from the bound, from its per-run errors ``(M, T)``.
 
     With ``RMSE_k = sqrt(mean_i e_i(k)²)`` over the M runs and the bound ``b_k``, over the steps
@@ -431,16 +436,20 @@ def rmse_to_bound(position_error: ArrayLike, result: CrlbResult, skip: int = 1) 
     * ``ratio_rms``: ``sqrt(mean_k RMSE_k²) / sqrt(mean_k b_k²)`` (the headline number);
     * ``ratio_mean``, ``ratio_max``, ``ratio_final``: mean, max and last of ``RMSE_k / b_k``;
     * ``rmse_rms`` and ``bound_rms``: the two time-RMS values (m);
-    * ``fraction_below_bound``: share of steps with ``RMSE_k < b_k`` (sampling noise of M runs).
+    * ``fraction_below_bound``: share of steps with ``RMSE_k < b_k`` (sampling noise of M runs);
+    * with ``heading_error`` ``(M, T)`` (rad, wrapped): ``heading_ratio_rms``, the same time-RMS
+      ratio for the heading, and ``heading_rmse_rms_deg`` / ``heading_bound_rms_deg``.
     """
     e = np.asarray(position_error, dtype=float)
     b = result.position_rmse_bound
     if e.ndim != 2 or e.shape[1] != len(b):
         raise ParameterError(f"position errors must be (runs, {len(b)}), got {e.shape}")
+    if not 0 <= skip < len(b):
+        raise ParameterError(f"skip must be in 0..{len(b) - 1}, got {skip}")
     rmse = np.sqrt(np.nanmean(e * e, axis=0))[skip:]
     bb = b[skip:]
     ratio = rmse / bb
-    return {
+    out = {
         "ratio_rms": float(np.sqrt(np.mean(rmse**2)) / np.sqrt(np.mean(bb**2))),
         "ratio_mean": float(np.mean(ratio)),
         "ratio_max": float(np.max(ratio)),
@@ -450,3 +459,14 @@ def rmse_to_bound(position_error: ArrayLike, result: CrlbResult, skip: int = 1) 
         "fraction_below_bound": float(np.mean(rmse < bb)),
         "runs": int(e.shape[0]),
     }
+    if heading_error is not None:
+        h = np.asarray(heading_error, dtype=float)
+        if h.shape != e.shape:
+            raise ParameterError(f"heading errors must have the shape of the position errors {e.shape}, "
+                                 f"got {h.shape}")
+        h_ms = float(np.mean(np.nanmean(h * h, axis=0)[skip:]))
+        hb_ms = float(np.mean(result.heading_bound[skip:] ** 2))
+        out["heading_ratio_rms"] = float(np.sqrt(h_ms / hb_ms))
+        out["heading_rmse_rms_deg"] = float(np.degrees(np.sqrt(h_ms)))
+        out["heading_bound_rms_deg"] = float(np.degrees(np.sqrt(hb_ms)))
+    return out
