@@ -34,6 +34,8 @@ LANDMARK 6 8
 
 # observations every 1 s keep the small loop short and well observed
 CONFIG = SimConfig(observation_interval=1.0)
+# a faster drive (half the steps) for the tests of scheduling and bookkeeping
+FAST = SimConfig(observation_interval=1.0, speed=4.0, dt=0.1)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +91,7 @@ def test_data_driven_association_runs_converge(small, association):
 
 def test_resume_gives_the_same_summary(tmp_path, small):
     m, _ = small
-    settings = StudySettings(["ekf", "rspkf"], runs=4, seed=2, config=CONFIG, sim_map=m, chunk_size=2)
+    settings = StudySettings(["ekf", "rspkf"], runs=4, seed=2, config=FAST, sim_map=m, chunk_size=2)
     ck = tmp_path / "ck"
     seen = []
     path, full = run_study(settings, ck, on_chunk=lambda r, cached: seen.append((r.filter, cached)))
@@ -110,7 +112,7 @@ def test_resume_gives_the_same_summary(tmp_path, small):
 
     assert without_timing(a) == without_timing(b)
     # other settings never reuse these checkpoints
-    other = StudySettings(["ekf"], runs=4, seed=3, config=CONFIG, sim_map=m, chunk_size=2)
+    other = StudySettings(["ekf"], runs=4, seed=3, config=FAST, sim_map=m, chunk_size=2)
     seen.clear()
     run_study(other, ck, on_chunk=lambda r, cached: seen.append(cached))
     assert seen == [False, False]
@@ -123,7 +125,7 @@ def test_resume_gives_the_same_summary(tmp_path, small):
 
 def test_process_pool_matches_in_process(small):
     m, _ = small
-    settings = StudySettings(["ekf"], runs=2, seed=9, config=CONFIG, sim_map=m, chunk_size=1)
+    settings = StudySettings(["ekf"], runs=2, seed=9, config=FAST, sim_map=m, chunk_size=1)
     _, inline = run_study(settings, None, workers=1)
     _, pooled = run_study(settings, None, workers=2)
     for name in ("ekf",):
@@ -160,3 +162,21 @@ def test_cli_sim2d_errors(tmp_path, capsys):
     assert main(["sim2d", "--observation-interval", "0.12", "--out", str(tmp_path / "o")]) == 2
     assert "whole number" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_data_driven_runs_do_not_depend_on_chunking(small):
+    m, _ = small
+    path = simulate_path(m, FAST)
+    together = run_chunk(ChunkTask("rspkf", [0, 1], 3, FAST, m, path, association="nn"))
+    second = run_chunk(ChunkTask("rspkf", [1], 3, FAST, m, path, association="nn"))
+    np.testing.assert_array_equal(together.position_error[1], second.position_error[0])
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_matches_in_process(small):
+    pytest.importorskip("distributed")
+    m, _ = small
+    settings = StudySettings(["rspkf"], runs=2, seed=4, config=FAST, sim_map=m, chunk_size=1)
+    _, inline = run_study(settings, None, workers=1)
+    _, on_dask = run_study(settings, None, workers=1, dask="local")
+    np.testing.assert_array_equal(inline["rspkf"].position_error, on_dask["rspkf"].position_error)

@@ -50,7 +50,8 @@ def _sim_options(f):
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS|local",
               help="Run the chunks on a dask.distributed scheduler ('local' starts one on loopback).")
 @click.option("--chunk-size", type=click.IntRange(min=1), default=25, show_default=True,
-              help="Runs per batched chunk (results depend on it for rspkf, not on --workers).")
+              help="Runs per batched chunk with known association (rspkf results depend on it, not on "
+                   "--workers); data-driven association runs one run per task.")
 @click.option("--loops", type=click.IntRange(min=1), default=None, help="Times the route is driven.")
 @_sim_options
 @click.option("--fresh", is_flag=True, help="Ignore checkpoints of an interrupted run with these settings.")

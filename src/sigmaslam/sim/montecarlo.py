@@ -3,7 +3,7 @@
 Known association: the true path, and so the order in which landmarks appear, is the same in
 every run, so all runs of a *chunk* advance in lock-step as **one batched state** (batch axis
 ``B`` = runs of the chunk) through :class:`~sigmaslam.slam.engine.SlamEngine`. Data-driven
-association (``nn``, ``jcbb``) runs each run on its own state.
+association (``nn``, ``jcbb``) runs each run on its own state, with its own random stream.
 
 Chunks are fixed by ``(runs, chunk_size)`` only, never by the number of workers, and the
 stochastic rule of a chunk draws from ``SeedSequence(seed, spawn_key=(1, filter code, first run))``:
@@ -139,15 +139,17 @@ class ChunkResult:
 _FILTER_CODE = {name: i for i, name in enumerate(RULE_NAMES)}
 
 
-def _rule(task: ChunkTask):
+def _rule(task: ChunkTask, first_run: int):
+    """The chunk's rule; the stochastic rule draws from its own stream for (seed, filter, first run)."""
     code = _FILTER_CODE.get(task.filter, 99)
-    rng = np.random.default_rng(np.random.SeedSequence(task.seed, spawn_key=(1, code, task.runs[0])))
+    rng = np.random.default_rng(np.random.SeedSequence(task.seed, spawn_key=(1, code, first_run)))
     return make_rule(task.filter, rng=rng)
 
 
-def _engine(task: ChunkTask, health: CovarianceHealth) -> SlamEngine:
+def _engine(task: ChunkTask, health: CovarianceHealth, first_run: int | None = None) -> SlamEngine:
     vehicle = Bicycle(wheelbase=task.config.wheelbase, dt=task.config.dt)
-    return SlamEngine(_rule(task), vehicle, RangeBearing(), RangeBearingInverse(), mode=task.mode,
+    first = task.runs[0] if first_run is None else first_run
+    return SlamEngine(_rule(task, first), vehicle, RangeBearing(), RangeBearingInverse(), mode=task.mode,
                       health=health)
 
 
@@ -299,8 +301,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         return _run_known(task)
     t0 = time.perf_counter()
     health = CovarianceHealth()
-    engine = _engine(task, health)
-    outs = [_run_single(task, run, engine) for run in task.runs]
+    # each run gets its own engine and random stream: results do not depend on the chunking
+    outs = [_run_single(task, run, _engine(task, health, run)) for run in task.runs]
     est = np.stack([o["est"] for o in outs])
     pe, he, ne = _errors(est, np.stack([o["Pvv"] for o in outs]), task.path.poses)
     means = np.stack([o["means"] for o in outs])

@@ -84,8 +84,9 @@ class StudySettings:
 
     def tasks(self, path: TruePath) -> list[ChunkTask]:
         """All (filter, chunk) tasks of the study."""
+        size = self.chunk_size if self.association == "known" else 1  # data-driven: one run per task
         return [ChunkTask(f, chunk, self.seed, self.config, self.sim_map, path, self.mode, self.association)
-                for f in self.filters for chunk in plan_chunks(self.runs, self.chunk_size)]
+                for f in self.filters for chunk in plan_chunks(self.runs, size)]
 
 
 def _checkpoint(folder: Path, settings: StudySettings, task: ChunkTask) -> Path:
