@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from pathlib import Path
 
 import click
@@ -93,6 +94,7 @@ def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file
     n_workers = workers or os.cpu_count() or 1
 
     err = Console(stderr=True)
+    t_start = time.perf_counter()
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     with Progress(*columns, console=err, transient=False) as progress:
         bar = progress.add_task(f"sim2d {mode}/{association}", total=runs * len(names))
@@ -108,10 +110,14 @@ def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file
     if resumed:
         err.print(f"resumed {resumed} finished runs from {checkpoints}")
     summary = summarize(results)
+    summary["execution"] = {"run_seconds": time.perf_counter() - t_start, "workers": n_workers,
+                            "dask": dask_address, "resumed_runs": resumed}
     with atomic_output_dir(out) as tmp:
         write_study(tmp, settings, path, results, summary, figures=not no_figures)
     shutil.rmtree(checkpoints, ignore_errors=True)
     _print_summary(summary, out)
+    err.print(f"finished in {time.perf_counter() - t_start:.1f} s "
+              f"(runs {summary['execution']['run_seconds']:.1f} s on {n_workers} worker(s))")
 
 
 def _print_summary(summary: dict, out: Path) -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ParameterError
-from ..eval.metrics import chi2_band, nees_summary, paired_difference
+from ..eval.metrics import chi2_band, nees, nees_summary, paired_difference
 from ..filter import CovarianceHealth
 from ..gaussian import RULE_NAMES, make_rule
 from ..geometry import wrap_angle
@@ -153,26 +153,21 @@ def _engine(task: ChunkTask, health: CovarianceHealth, first_run: int | None = N
                       health=health)
 
 
-def _vehicle_nees(err: Array, P: Array) -> Array:
-    """``eᵀ P⁻¹ e`` for ``err (..., 3)``, ``P (..., 3, 3)``; NaN where ``P`` is not PD."""
-    Ps = 0.5 * (P + np.swapaxes(P, -1, -2))
-    L, ok = np.empty_like(Ps), np.ones(Ps.shape[:-2], dtype=bool)
+def _vehicle_nees(est: Array, truth: Array, P: Array) -> Array:
+    """Vehicle NEES (heading wrapped) by :func:`sigmaslam.eval.metrics.nees`; NaN where ``P`` is not PD."""
     try:
-        L = np.linalg.cholesky(Ps)
-    except np.linalg.LinAlgError:
-        w = np.linalg.eigvalsh(Ps)
-        ok = w[..., 0] > 0
-        Ps = np.where(ok[..., None, None], Ps, np.eye(3))
-        L = np.linalg.cholesky(Ps)
-    y = np.linalg.solve(L, err[..., None])[..., 0]
-    return np.where(ok, np.sum(y * y, axis=-1), np.nan)
+        return nees(est, truth, P, angle_indices=(2,))
+    except ParameterError:  # a rare non-PD step must not end a whole study
+        ok = np.linalg.eigvalsh(0.5 * (P + np.swapaxes(P, -1, -2)))[..., 0] > 0
+        safe = np.where(ok[..., None, None], P, np.eye(3))
+        return np.where(ok, nees(est, truth, safe, angle_indices=(2,)), np.nan)
 
 
 def _errors(est: Array, Pvv: Array, truth: Array) -> tuple[Array, Array, Array]:
     """Position error norm, absolute heading error and NEES of estimates ``(B, T, 3)``."""
     err = est - truth[None]
     err[..., 2] = wrap_angle(err[..., 2])
-    return np.hypot(err[..., 0], err[..., 1]), np.abs(err[..., 2]), _vehicle_nees(err, Pvv)
+    return np.hypot(err[..., 0], err[..., 1]), np.abs(err[..., 2]), _vehicle_nees(est, truth[None], Pvv)
 
 
 def _landmark_estimates(state: SlamState, ids: Sequence, n_true: int, owner: dict) -> tuple[Array, Array]:
