@@ -180,3 +180,19 @@ def test_dask_local_cluster_matches_in_process(small):
     _, inline = run_study(settings, None, workers=1)
     _, on_dask = run_study(settings, None, workers=1, dask="local")
     np.testing.assert_array_equal(inline["rspkf"].position_error, on_dask["rspkf"].position_error)
+
+
+def test_verdict_states_the_paired_intervals_honestly():
+    from sigmaslam.sim.montecarlo import _verdict
+
+    def pair(b, lo, hi):
+        return {"name_a": "rspkf", "name_b": b, "ci": [lo, hi], "mean": (lo + hi) / 2, "confidence": 0.95}
+
+    yes = _verdict([pair("ukf", -0.3, -0.1), pair("ckf", -0.2, -0.05)], "rspkf")
+    assert "is supported" in yes and "RSPKF beats UKF" in yes and "RSPKF beats CKF" in yes
+    mixed = _verdict([pair("ukf", -0.3, -0.1), pair("ckf", -0.1, 0.05)], "rspkf")
+    assert "not supported" in mixed and "no significant difference between RSPKF and CKF" in mixed
+    worse = _verdict([pair("ukf", 0.02, 0.08)], "rspkf")
+    assert "not supported" in worse and "RSPKF is worse than UKF" in worse
+    assert "no verdict" in _verdict([pair("ekf", -1, -0.5)], "rspkf")
+    assert "not run" in _verdict([], "ekf")
