@@ -258,24 +258,35 @@ def grow_regions(graph: csr_matrix, min_points: int) -> IntArray:
 
 # --- step 4: splitting thick segments -------------------------------------------------------------
 
-def _largest_component(graph: csr_matrix, members: IntArray) -> IntArray:
-    """The members forming the largest connected piece of ``graph`` restricted to ``members``."""
-    sub = graph[members][:, members]
+def _largest_component(edges: tuple[IntArray, IntArray], n_points: int, members: IntArray) -> IntArray:
+    """The members forming the largest connected piece of the graph ``edges`` restricted to them."""
+    i, j = edges
+    local_id = np.full(n_points, -1, dtype=np.int64)
+    local_id[members] = np.arange(len(members))
+    keep = (local_id[i] >= 0) & (local_id[j] >= 0)
+    sub = coo_matrix((np.ones(int(keep.sum()), dtype=np.int8), (local_id[i[keep]], local_id[j[keep]])),
+                     shape=(len(members), len(members)))
     _, comp = connected_components(sub, directed=False)
     return members[comp == np.argmax(np.bincount(comp))]
 
 
 def split_segment(
-    points: Array, local: LocalPlanes, graph: csr_matrix, members: IntArray, noise: RangeNoise,
-    params: PlaneParams, n_hypotheses: int = 48,
+    points: Array, local: LocalPlanes, edges: tuple[IntArray, IntArray], members: IntArray,
+    noise: RangeNoise, params: PlaneParams, n_hypotheses: int = 32,
 ) -> list[IntArray]:
     """Cut one segment into planes: hypothesise-and-verify over its own local planes.
 
     Repeatedly: score ``n_hypotheses`` local planes (evenly spread over the remaining points) by
-    their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ_⊥``), refine the best by two least-squares
-    refits on its inliers, keep the largest connected piece of the inliers as a plane, remove it.
+    their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ_⊥``, counted on an even subsample of at
+    most :data:`MAX_TEST_POINTS` points), refine the best by two least-squares refits on its
+    inliers, keep the largest connected piece of the inliers as a plane, remove it.
     Deterministic: no random sampling.
     """
+    i, j = edges
+    inside = np.zeros(len(points), dtype=bool)
+    inside[members] = True
+    keep = inside[i] & inside[j]
+    seg_edges = (i[keep], j[keep])  # the segment's own edges, once
     remaining = members
     planes: list[IntArray] = []
     while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
@@ -283,18 +294,22 @@ def split_segment(
         seeds = remaining[np.linspace(0, len(remaining) - 1, min(n_hypotheses, len(remaining))).astype(int)]
         hn = local.normal[seeds]
         hd = -np.einsum("mi,mi->m", hn, local.mean[seeds])
-        inliers = np.abs(p @ hn.T + hd) <= params.inlier_factor * noise.across(hn, remaining)
-        best = int(np.argmax(inliers.sum(axis=0)))
-        inl = inliers[:, best]
+        sample = np.linspace(0, len(remaining) - 1, min(MAX_TEST_POINTS, len(remaining))).astype(np.int64)
+        votes = np.abs(p[sample] @ hn.T + hd) <= params.inlier_factor * noise.across(hn, remaining[sample])
+        best = int(np.argmax(votes.sum(axis=0)))
+        normal, offset = hn[best], hd[best]
         for _ in range(2):
+            inl = np.abs(p @ normal + offset) <= params.inlier_factor * noise.along(
+                np.broadcast_to(normal, p.shape), remaining)
             if inl.sum() < 3:
                 break
             f = fit_plane(p[inl])
-            tol = params.inlier_factor * noise.across(f.normal, remaining)[:, 0]
-            inl = np.abs(p @ f.normal[0] + f.d[0]) <= tol
+            normal, offset = f.normal[0], f.d[0]
+        inl = np.abs(p @ normal + offset) <= params.inlier_factor * noise.along(
+            np.broadcast_to(normal, p.shape), remaining)
         if inl.sum() < params.min_points:
             break
-        piece = _largest_component(graph, remaining[inl])
+        piece = _largest_component(seg_edges, len(points), remaining[inl])
         if len(piece) < params.min_points:
             break
         planes.append(piece)
@@ -303,7 +318,8 @@ def split_segment(
 
 
 def split_thick_segments(
-    points: Array, local: LocalPlanes, graph: csr_matrix, labels: IntArray, noise: RangeNoise,
+    points: Array, local: LocalPlanes, edges: tuple[IntArray, IntArray], labels: IntArray,
+    noise: RangeNoise,
     params: PlaneParams,
 ) -> IntArray:
     """Relabel so that every segment is one plane: thin (rms ≤ ``max_rms_factor · σ_⊥``) and flat.
@@ -327,7 +343,7 @@ def split_thick_segments(
     for s in np.flatnonzero(thick):
         members = order[starts[s]:starts[s + 1]]
         out[members] = -1
-        for piece in split_segment(points, local, graph, members, noise, params):
+        for piece in split_segment(points, local, edges, members, noise, params):
             out[piece] = next_label
             next_label += 1
     return compact_labels(out)
@@ -603,7 +619,7 @@ def extract_planes(
     i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)          # step 3
     graph = adjacency(len(p), i, j)
     labels = grow_regions(graph, params.min_points)
-    labels = split_thick_segments(p, local, graph, labels, noise, params)   # step 4
+    labels = split_thick_segments(p, local, (i, j), labels, noise, params)  # step 4
     labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 5
     labels = merge_coplanar_segments(p, labels, noise, params)              # step 6
     labels = trim_outliers(p, labels, noise, params)                        # step 7

@@ -147,8 +147,12 @@ def sym3_eigen(S: Array) -> tuple[Array, Array]:
     of λ0 as the largest cross product of two rows of ``S − λ0 I``. Accurate to ~1e-12 relative to
     ``λ2`` when λ0 is separated from λ1 (a plane); for isotropic S any unit vector is returned.
     """
-    a00, a11, a22 = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
-    a01, a02, a12 = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+    return sym3_eigen_parts(S[:, 0, 0], S[:, 1, 1], S[:, 2, 2], S[:, 0, 1], S[:, 0, 2], S[:, 1, 2])
+
+
+def sym3_eigen_parts(a00: Array, a11: Array, a22: Array, a01: Array, a02: Array,
+                     a12: Array) -> tuple[Array, Array]:
+    """:func:`sym3_eigen` from the six distinct entries of each matrix (arrays of shape ``(N,)``)."""
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
@@ -160,20 +164,29 @@ def sym3_eigen(S: Array) -> tuple[Array, Array]:
     l2 = q + 2.0 * p * np.cos(phi)
     l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     l1 = 3.0 * q - l0 - l2
-    M = S - l0[:, None, None] * np.eye(3)
-    c = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]), np.cross(M[:, 1], M[:, 2])], 1)
-    norms = np.einsum("nki,nki->nk", c, c)
-    best = np.argmax(norms, axis=1)
-    e0 = c[np.arange(len(S)), best]
-    nrm = np.sqrt(norms[np.arange(len(S)), best])
+    m00, m11, m22 = a00 - l0, a11 - l0, a22 - l0
+    # the three cross products of the rows of S − λ0 I: r0×r1, r0×r2, r1×r2
+    c = np.empty((3, 3, len(q)))
+    c[0, 0], c[0, 1], c[0, 2] = a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01
+    c[1, 0], c[1, 1], c[1, 2] = a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02
+    c[2, 0], c[2, 1], c[2, 2] = m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02
+    norms = (c * c).sum(axis=1)
+    best = np.argmax(norms, axis=0)
+    cols = np.arange(len(q))
+    e0 = c[best, :, cols]
+    nrm = np.sqrt(norms[best, cols])
     degenerate = nrm <= 1e-300
     e0 = e0 / np.where(degenerate, 1.0, nrm)[:, None]
-    e0 = np.where(degenerate[:, None], np.array([0.0, 0.0, 1.0]), e0)
+    e0[degenerate] = (0.0, 0.0, 1.0)
     return np.stack([l0, l1, l2], axis=1), e0
 
 
 def _planes_from_moments(points: Array, count: Array, mean_rel: Array, S: Array) -> LocalPlanes:
     w, e0 = sym3_eigen(S)
+    return _local_planes(points, count, mean_rel, w, e0)
+
+
+def _local_planes(points: Array, count: Array, mean_rel: Array, w: Array, e0: Array) -> LocalPlanes:
     w = np.maximum(w, 0.0)
     k = np.maximum(count, 1)
     return LocalPlanes(
@@ -235,9 +248,10 @@ class GridMoments:
         total = box[:, 1:4]
         mean = total / k[:, None]
         sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
-        S = sec[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
         p = self.points[ids]
-        return _planes_from_moments(p, count, mean + self.origin - p, S)
+        # sec columns: xx, xy, xz, yy, yz, zz
+        w, e0 = sym3_eigen_parts(sec[:, 0], sec[:, 3], sec[:, 5], sec[:, 1], sec[:, 2], sec[:, 4])
+        return _local_planes(p, count, mean + self.origin - p, w, e0)
 
 
 def grid_local_planes(
