@@ -100,6 +100,20 @@ def test_tight_landmark_prior_tends_to_known_map():
     np.testing.assert_allclose(loose.position_rmse_bound, diffuse.position_rmse_bound, rtol=1e-6)
 
 
+def test_more_prior_information_never_loosens_the_bound(small):
+    cfg, sim_map, path, diffuse = small
+    prior = crlb_for_simulation(cfg, sim_map, path=path, landmark_prior=4.0 * np.eye(2))
+    known = crlb_for_simulation(cfg, sim_map, path=path, landmark_prior="known")
+    tol = 1e-9
+    assert np.all(known.position_rmse_bound <= prior.position_rmse_bound * (1 + tol))
+    assert np.all(prior.position_rmse_bound <= diffuse.position_rmse_bound * (1 + tol))
+    # and strictly tighter once a landmark has been seen twice
+    late = path.observation_steps[4]
+    assert known.position_rmse_bound[late] < 0.9 * diffuse.position_rmse_bound[late]
+    assert np.all(prior.landmark_bound < diffuse.landmark_bound)
+    assert np.all(prior.landmark_bound < 2.0)
+
+
 # --------------------------------------------------------------------------- the recursion itself
 
 
