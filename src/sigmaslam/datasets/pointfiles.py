@@ -41,11 +41,13 @@ def _finish(path, xyz: Array, grid: tuple[int, int] | None, intensity: Array | N
 def _read_npy(path: Path) -> tuple[Array, tuple[int, int] | None]:
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError) as exc:
         raise InputError(path, f"not a readable .npy array ({exc})") from exc
     if arr.dtype.names:
         if not {"x", "y", "z"} <= set(arr.dtype.names):
             raise InputError(path, f"structured array without x, y, z fields: {arr.dtype.names}")
+        if not all(arr.dtype[f].shape == () and np.issubdtype(arr.dtype[f], np.number) for f in "xyz"):
+            raise InputError(path, "structured array whose x, y, z fields are not plain numbers")
         arr = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1)
     if not np.issubdtype(arr.dtype, np.number):
         raise InputError(path, f"expected a numeric array, got dtype {arr.dtype}")
@@ -93,13 +95,19 @@ def _read_ply(path: Path) -> tuple[Array, Array | None]:
         tok = line.split()
         if not tok or tok[0] in ("comment", "obj_info"):
             continue
+        if tok[0] in ("format", "element", "property") and len(tok) < {"format": 2}.get(tok[0], 3):
+            raise InputError(path, f"incomplete header line {line!r}", line=k)
         if tok[0] == "format":
             fmt = tok[1]
         elif tok[0] == "element":
+            if not (tok[2].isdigit() and tok[2].isascii()):
+                raise InputError(path, f"element count must be a whole number >= 0, got {tok[2]!r}", line=k)
             elements.append([tok[1], int(tok[2]), []])
         elif tok[0] == "property":
             if not elements:
                 raise InputError(path, "property before any element", line=k)
+            if tok[-1] in [name for name, _ in elements[-1][2]]:
+                raise InputError(path, f"property {tok[-1]!r} given twice", line=k)
             if tok[1] == "list":
                 elements[-1][2].append((tok[-1], None))
             elif tok[1] in _PLY_TYPES:
@@ -167,12 +175,18 @@ def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
         raise InputError(path, f"incomplete PCD header ({exc})") from exc
     if not {"x", "y", "z"} <= set(fields):
         raise InputError(path, f"PCD without x, y, z fields: {fields}")
+    if not len(fields) == len(sizes) == len(types) == len(counts):
+        raise InputError(path, "PCD header: FIELDS, SIZE, TYPE and COUNT differ in length")
+    if min(counts) < 1 or n < 0 or width < 0 or height < 0:
+        raise InputError(path, "PCD header: COUNT must be >= 1, WIDTH, HEIGHT and POINTS >= 0")
     cols: list[str] = []
     dtype_fields = []
     for k, (f, s, t, c) in enumerate(zip(fields, sizes, types, counts)):
         code = {"F": "f", "I": "i", "U": "u"}.get(t.upper())
         if code is None:
             raise InputError(path, f"unknown PCD field type {t!r}")
+        if s not in ((2, 4, 8) if code == "f" else (1, 2, 4, 8)):
+            raise InputError(path, f"PCD field {f!r}: no {t} type of {s} bytes")
         for j in range(c):
             name = f if c == 1 else f"{f}_{j}"
             if name in cols:  # PCL repeats "_" padding fields
