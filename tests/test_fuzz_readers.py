@@ -740,3 +740,142 @@ def test_reader_errors_are_input_errors_for_missing_files(tmp_path):
     with pytest.raises(InputError):
         uos.UosDataset(tmp_path / "nope")
     assert not os.path.exists(missing)
+
+
+# --------------------------------------------------------------------------------------------
+# point files of other tools: .ply, .pcd, .xyz, .npy
+# --------------------------------------------------------------------------------------------
+
+def _mutate_header(draw, lines: list[str]) -> list[str]:
+    """Change one header line: drop or replace a token, negative/huge/garbage numbers, duplicates."""
+    lines = list(lines)
+    k = draw(st.integers(0, len(lines) - 1))
+    tok = lines[k].split()
+    how = draw(st.sampled_from(["drop", "garbage", "negative", "huge", "zero", "duplicate", "delete", "odd"]))
+    if how == "drop" and tok:
+        del tok[draw(st.integers(0, len(tok) - 1))]
+    elif how in ("garbage", "negative", "huge", "zero", "odd") and tok:
+        odd = draw(st.sampled_from(["3", "16", "2", "7", "1.5", "list", "F", "U"]))
+        repl = {"garbage": draw(st.sampled_from(GARBAGE)), "negative": "-3", "huge": "99999999999999999999",
+                "zero": "0", "odd": odd}[how]
+        tok[draw(st.integers(0, len(tok) - 1))] = repl
+    elif how == "duplicate":
+        lines.insert(k, lines[k])
+    elif how == "delete":
+        del lines[k]
+        return lines
+    if tok or how == "drop":
+        lines[k] = " ".join(tok)
+    return lines
+
+
+def _check_points(path: Path) -> None:
+    from sigmaslam.datasets.pointfiles import read_point_file
+
+    try:
+        pts = read_point_file(path)
+    except InputError as exc:
+        check_error(exc, path)
+        return
+    assert pts.points.ndim == 2 and pts.points.shape[1] == 3
+    assert np.isfinite(pts.points).all()
+
+
+@FUZZ
+@given(st.data())
+def test_fuzz_ply(data):
+    n = data.draw(st.integers(0, 5))
+    fmt = data.draw(st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian"]))
+    types = [data.draw(st.sampled_from(["float", "double", "int", "uchar"])) for _ in range(3)]
+    header = ["ply", f"format {fmt} 1.0", "comment fuzz", f"element vertex {n}"]
+    header += [f"property {t} {axis}" for t, axis in zip(types, "xyz")]
+    if data.draw(st.booleans()):
+        header += ["property float intensity"]
+    if data.draw(st.booleans()):
+        header = _mutate_header(data.draw, header)
+    body = (data.draw(numeric_files(3, max_lines=6)) if fmt == "ascii"
+            else data.draw(st.binary(min_size=0, max_size=120)))
+    raw = ("\n".join(header) + "\nend_header\n").encode() + body
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, "cloud.ply", raw))
+
+
+@FUZZ
+@given(st.data())
+def test_fuzz_pcd(data):
+    n = data.draw(st.integers(0, 5))
+    kind = data.draw(st.sampled_from(["ascii", "binary"]))
+    size = data.draw(st.sampled_from(["4", "8"]))
+    header = ["# .PCD v0.7", "VERSION 0.7", "FIELDS x y z", f"SIZE {size} {size} {size}", "TYPE F F F",
+              "COUNT 1 1 1", f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}",
+              f"DATA {kind}"]
+    if data.draw(st.booleans()):
+        header = _mutate_header(data.draw, header)
+    body = (data.draw(numeric_files(3, max_lines=6)) if kind == "ascii"
+            else data.draw(st.binary(min_size=0, max_size=120)))
+    raw = ("\n".join(header) + "\n").encode() + body
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, "cloud.pcd", raw))
+
+
+@FUZZ
+@given(data=numeric_files(3, max_lines=8), commas=st.booleans())
+def test_fuzz_xyz(data, commas):
+    if commas:
+        data = data.replace(b" ", b",")
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, "cloud.xyz", data))
+
+
+NPY_ARRAYS = st.one_of(
+    st.builds(lambda shape, dtype: np.zeros(shape, dtype=dtype),
+              st.lists(st.integers(0, 4), max_size=4).map(tuple),
+              st.sampled_from(["f4", "f8", "i2", "u1", "bool", "c16", "U2", "M8[s]", "f2"])),
+    st.just(np.zeros(2, dtype=[("x", "f4"), ("y", "f4"), ("z", [("a", "f4"), ("b", "f4")])])),
+    st.just(np.zeros(2, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4", (2,))])),
+    st.just(np.zeros(2, dtype=[("x", "f8"), ("y", "U3"), ("z", "f8")])),
+    st.just(np.full((3, 3), np.nan)),
+)
+
+
+@FUZZ
+@given(arr=NPY_ARRAYS, cut=st.integers(0, 200), garbage=st.booleans())
+def test_fuzz_npy(arr, cut, garbage):
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    raw = buf.getvalue()
+    if garbage:
+        raw = raw[:cut]
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, "cloud.npy", raw))
+
+
+_PLY = ("ply\nformat {fmt} 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        "end_header\n")
+_PCD = "FIELDS x y z\nSIZE {size}\nTYPE {type}\nCOUNT {count}\nWIDTH 1\nPOINTS {n}\nDATA binary\n"
+
+
+@pytest.mark.parametrize(("name", "raw"), [
+    # the point-file cases the fuzzing found (each crashed with IndexError/ValueError/TypeError/KeyError)
+    ("a.ply", _PLY.format(fmt="ascii", n="abc") + "1 2 3\n"),
+    ("a.ply", _PLY.format(fmt="binary_little_endian", n="-1") + "\0" * 12),
+    ("a.ply", "ply\nformat\nend_header\n"),
+    ("a.ply", "ply\nformat ascii 1.0\nelement\nend_header\n"),
+    ("a.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float\nend_header\n"),
+    ("a.ply", _PLY.format(fmt="binary_little_endian", n=1).replace("float y", "float x") + "\0" * 12),
+    ("a.pcd", _PCD.format(size="3 3 3", type="F F F", count="1 1 1", n=1) + "\0" * 9),
+    ("a.pcd", _PCD.format(size="-4 4 4", type="F F F", count="1 1 1", n=1) + "\0" * 12),
+    ("a.pcd", _PCD.format(size="4", type="F F F", count="1 1 1", n=1) + "\0" * 12),
+    ("a.pcd", _PCD.format(size="4 4 4", type="F F F", count="0 1 1", n=1) + "\0" * 12),
+    ("a.pcd", _PCD.format(size="4 4 4", type="F F F", count="1 1 1", n=-1) + "\0" * 12),
+    ("a.pcd", _PCD.format(size="16 16 16", type="I I I", count="1 1 1", n=1) + "\0" * 48),
+    ("a.npy", ""),
+])
+def test_point_file_cases_found_by_fuzzing(tmp_path, name, raw):
+    from sigmaslam.datasets.pointfiles import read_point_file
+
+    path = tmp_path / name
+    path.write_bytes(raw.encode("latin-1"))
+    with pytest.raises(InputError) as err:
+        read_point_file(path)
+    check_error(err.value, path)
