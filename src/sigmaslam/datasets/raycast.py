@@ -10,7 +10,7 @@ occlusion. Every primitive (every face, for boxes) carries an integer label.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -219,12 +219,9 @@ def cull(scene: Scene, origin: Array, max_range: float) -> Scene:
     kc = _within(scene.cyl_center, scene.cyl_radius, o, max_range)
     ke = _within(scene.ell_center, scene.ell_axes.max(axis=1) if scene.ell_axes.size else np.empty(0),
                  o, max_range)
-    return Scene(
-        scene.plane_n, scene.plane_d, scene.plane_xlo, scene.plane_xhi, scene.plane_labels,
-        scene.box_center[kb], scene.box_half[kb], scene.box_yaw[kb], scene.box_labels[kb],
-        scene.cyl_center[kc], scene.cyl_radius[kc], scene.cyl_z[kc], scene.cyl_labels[kc],
-        scene.ell_center[ke], scene.ell_axes[ke], scene.ell_yaw[ke], scene.ell_labels[ke],
-    )
+    keep = {"box": kb, "cyl": kc, "ell": ke}
+    return replace(scene, **{f.name: getattr(scene, f.name)[keep[f.name.split("_")[0]]]
+                             for f in fields(scene) if f.name.split("_")[0] in keep})
 
 
 def cast_rays(scene: Scene, origin: Array, directions: Array, max_range: float = np.inf,
