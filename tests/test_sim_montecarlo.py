@@ -107,7 +107,8 @@ def test_resume_gives_the_same_summary(tmp_path, small):
     def without_timing(summary):
         d = json.loads(json.dumps(summary))
         for entry in d["filters"].values():
-            del entry["seconds"], entry["seconds_per_run_step"]
+            for key in ("seconds", "seconds_per_run_step", "cpu_seconds", "cpu_seconds_per_run_step"):
+                del entry[key]
         return json.dumps(d, sort_keys=True)
 
     assert without_timing(a) == without_timing(b)

@@ -110,14 +110,16 @@ def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file
     if resumed:
         err.print(f"resumed {resumed} finished runs from {checkpoints}")
     summary = summarize(results)
-    summary["execution"] = {"run_seconds": time.perf_counter() - t_start, "workers": n_workers,
-                            "dask": dask_address, "resumed_runs": resumed}
+    cpu = sum(e["cpu_seconds"] for e in summary["filters"].values())
+    summary["execution"] = {"run_seconds": time.perf_counter() - t_start, "chunk_cpu_seconds": cpu,
+                            "workers": n_workers, "dask": dask_address, "resumed_runs": resumed}
     with atomic_output_dir(out) as tmp:
         write_study(tmp, settings, path, results, summary, figures=not no_figures)
     shutil.rmtree(checkpoints, ignore_errors=True)
     _print_summary(summary, out)
     err.print(f"finished in {time.perf_counter() - t_start:.1f} s "
-              f"(runs {summary['execution']['run_seconds']:.1f} s on {n_workers} worker(s))")
+              f"(runs {summary['execution']['run_seconds']:.1f} s on {n_workers} worker(s), "
+              f"{cpu:.1f} s of CPU time in the chunks)")
 
 
 def _print_summary(summary: dict, out: Path) -> None:

@@ -92,7 +92,8 @@ class ChunkResult:
         landmarks: ``(B, L, 2)`` final landmark estimates by true landmark (NaN if never mapped).
         landmark_cov: ``(B, L, 2, 2)`` their covariances (NaN if never mapped).
         map_error: ``(B,)`` mean ‖x̂_m − x_m‖ over mapped landmarks (m).
-        seconds: wall time of the chunk; ``steps``: control steps N.
+        seconds: wall time of the chunk; ``cpu_seconds``: CPU time of the process running it (not
+            inflated by other jobs on the machine); ``steps``: control steps N.
         repairs: covariance repairs (PD guard) in the chunk.
         pairings / wrong_pairings: for data-driven association, pairings made and how many paired
             a measurement with a landmark initialized from another true landmark.
@@ -112,6 +113,7 @@ class ChunkResult:
     repairs: int = 0
     pairings: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     wrong_pairings: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    cpu_seconds: float = float("nan")
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Arrays for ``np.savez`` (no pickled objects)."""
@@ -120,6 +122,7 @@ class ChunkResult:
             "heading_error": self.heading_error, "nees": self.nees, "path": self.path,
             "landmarks": self.landmarks, "landmark_cov": self.landmark_cov, "map_error": self.map_error,
             "seconds": np.array(self.seconds), "steps": np.array(self.steps),
+            "cpu_seconds": np.array(self.cpu_seconds),
             "repairs": np.array(self.repairs), "pairings": self.pairings,
             "wrong_pairings": self.wrong_pairings,
         }
@@ -132,7 +135,7 @@ class ChunkResult:
             heading_error=a["heading_error"], nees=a["nees"], path=a["path"], landmarks=a["landmarks"],
             landmark_cov=a["landmark_cov"], map_error=a["map_error"], seconds=float(a["seconds"]),
             steps=int(a["steps"]), repairs=int(a["repairs"]), pairings=a["pairings"],
-            wrong_pairings=a["wrong_pairings"],
+            wrong_pairings=a["wrong_pairings"], cpu_seconds=float(a["cpu_seconds"]),
         )
 
 
@@ -292,8 +295,14 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     if task.association not in ASSOCIATIONS:
         choices = ", ".join(ASSOCIATIONS)
         raise ParameterError(f"unknown association {task.association!r}: choose one of {choices}")
-    if task.association == "known":
-        return _run_known(task)
+    c0 = time.process_time()
+    result = _run_known(task) if task.association == "known" else _run_data_driven(task)
+    result.cpu_seconds = time.process_time() - c0
+    return result
+
+
+def _run_data_driven(task: ChunkTask) -> ChunkResult:
+    """The runs of the chunk one after another, each with nearest-neighbour or JCBB association."""
     t0 = time.perf_counter()
     health = CovarianceHealth()
     # each run gets its own engine and random stream: results do not depend on the chunking
@@ -329,6 +338,7 @@ def merge_chunks(chunks: Sequence[ChunkResult]) -> dict[str, ChunkResult]:
             name, cat("runs"), cat("position_error"), cat("heading_error"), cat("nees"), cat("path"),
             cat("landmarks"), cat("landmark_cov"), cat("map_error"), float(sum(c.seconds for c in parts)),
             parts[0].steps, int(sum(c.repairs for c in parts)), cat("pairings"), cat("wrong_pairings"),
+            float(sum(c.cpu_seconds for c in parts)),
         )
     return merged
 
@@ -349,8 +359,8 @@ def summarize(results: dict[str, ChunkResult], confidence: float = 0.95) -> dict
     * ``nees``: time average of the run-averaged NEES (3 dof; ≈ 3 when consistent) and the fraction
       of steps inside its two-sided 95% χ² band for M runs.
     * ``map_error``: mean and max over runs of the mean landmark error (m).
-    * ``seconds_per_step``: wall time per control step of a whole chunk (all its runs in lock-step),
-      and ``seconds_per_run_step`` per run.
+    * ``seconds`` / ``cpu_seconds``: wall and CPU time summed over the filter's chunks, and
+      ``seconds_per_run_step`` / ``cpu_seconds_per_run_step`` per run and control step.
 
     ``paired``: for every pair (a, b) of filters with a = ``rspkf`` (or the first filter), the
     per-run differences ē_i(a) − ē_i(b) of the time-averaged position error with a Student-t
@@ -380,6 +390,8 @@ def summarize(results: dict[str, ChunkResult], confidence: float = 0.95) -> dict
             "map_error": _stats(r.map_error),
             "seconds": r.seconds,
             "seconds_per_run_step": r.seconds / (M * r.steps),
+            "cpu_seconds": r.cpu_seconds,
+            "cpu_seconds_per_run_step": r.cpu_seconds / (M * r.steps),
             "covariance_repairs": r.repairs,
         }
         if r.pairings.size:
