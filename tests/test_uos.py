@@ -229,3 +229,19 @@ def test_real_3dtk_scans_load_with_expected_counts():
     # the robot drove about 1.6 m then 1.8 m forward (+x in sigmaslam's frame)
     x = ds.odometry_poses[:, 0, 3]
     assert 1.4 < x[1] < 1.8 and 3.2 < x[2] < 3.6
+
+
+def test_frames_file_gives_the_final_pose(tmp_path):
+    _folder(tmp_path, [0, 1])
+    final = make_pose(rot_z(0.25), [3.0, 4.0, 0.5])
+    write_frames(tmp_path / "scan001.frames", np.stack([np.eye(4), final]))
+    ds = UosDataset(tmp_path)
+    assert "final_pose" not in ds[0].extra
+    np.testing.assert_allclose(ds[1].extra["final_pose"], final, atol=1e-12)
+
+
+def test_single_scan_file_is_a_dataset(tmp_path):
+    _folder(tmp_path, [4, 7])
+    ds = UosDataset(tmp_path / "scan007.3d", min_range=0.0)
+    assert len(ds) == 1 and ds.numbers == [7]
+    np.testing.assert_allclose(ds[0].odometry_pose[:3, 3], [7.0, 0.0, 0.0])
