@@ -37,7 +37,8 @@ def _sim_options(f):
 @click.option("--filters", default="ekf,ukf,ckf,rspkf", show_default=True,
               help=f"Comma-separated filters out of {', '.join(RULE_NAMES)}.")
 @click.option("--runs", type=click.IntRange(min=1), default=50, show_default=True, help="Monte Carlo runs.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of all simulated noise.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of all simulated noise.")
 @click.option("--map", "map_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Map file (LANDMARK/WAYPOINT/START lines); default: the built-in map.")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path), default=None,

@@ -13,9 +13,10 @@ import click
               help="Folder to write (replaced atomically if it exists).")
 @click.option("--scans", default=468, show_default=True, type=click.IntRange(min=1),
               help="Number of scans (fewer than 468: the beginning of the default loop).")
-@click.option("--seed", default=0, show_default=True, type=int,
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
               help="Seed of the range noise, odometry errors and attitude vibration.")
-@click.option("--world-seed", default=0, show_default=True, type=int, help="Seed of the clutter layout.")
+@click.option("--world-seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Seed of the clutter layout.")
 @click.option("--workers", default=None, type=click.IntRange(min=1),
               help="Processes for the ray casting (default: up to 2).")
 @click.option("--labels", is_flag=True, help="Also write scanNNN.labels.npy (hit label per ray).")
