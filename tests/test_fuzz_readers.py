@@ -879,3 +879,24 @@ def test_point_file_cases_found_by_fuzzing(tmp_path, name, raw):
     with pytest.raises(InputError) as err:
         read_point_file(path)
     check_error(err.value, path)
+
+
+def test_every_seed_option_rejects_negative_seeds():
+    """numpy raises a bare ValueError for a negative seed: every CLI seed option must refuse one."""
+    import importlib
+
+    import click
+
+    from sigmaslam.cli.main import COMMANDS
+
+    checked = []
+    for name, (module, attr, _) in COMMANDS.items():
+        cmd = getattr(importlib.import_module(module), attr)
+        commands = list(cmd.commands.values()) if isinstance(cmd, click.Group) else [cmd]
+        for c in commands:
+            for p in c.params:
+                if p.name and "seed" in p.name:
+                    assert isinstance(p.type, click.IntRange) and p.type.min is not None and p.type.min >= 0, \
+                        f"sigmaslam {name} --{p.name.replace('_', '-')} accepts negative seeds"
+                    checked.append(f"{name} {p.name}")
+    assert len(checked) >= 3, checked
