@@ -896,7 +896,7 @@ def test_every_seed_option_rejects_negative_seeds():
         for c in commands:
             for p in c.params:
                 if p.name and "seed" in p.name:
-                    assert isinstance(p.type, click.IntRange) and p.type.min is not None and p.type.min >= 0, \
-                        f"sigmaslam {name} --{p.name.replace('_', '-')} accepts negative seeds"
+                    ok = isinstance(p.type, click.IntRange) and p.type.min is not None and p.type.min >= 0
+                    assert ok, f"sigmaslam {name} --{p.name.replace('_', '-')} accepts negative seeds"
                     checked.append(f"{name} {p.name}")
     assert len(checked) >= 3, checked
