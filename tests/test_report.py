@@ -108,3 +108,32 @@ def test_report_without_scene_or_rows_and_numbers_formatting(tmp_path):
 def test_missing_folder_is_a_user_error(tmp_path):
     with pytest.raises(InputError, match=r"comparison\.json"):
         planar_report(tmp_path)
+
+
+def test_report_of_a_run_without_ground_truth(tmp_path):
+    folder = fake_comparison(tmp_path / "notruth", dataset="plain", filters=("ekf", "rspkf"))
+    comp = json.loads((folder / "comparison.json").read_text())
+    for row in comp["rows"]:
+        for key in [k for k in row if k.startswith(("position", "rotation", "odometry", "nees"))]:
+            del row[key]
+    (folder / "comparison.json").write_text(json.dumps(comp))
+    for sub in ("ekf", "rspkf"):
+        (folder / sub / "groundtruth.tum").unlink()
+    report = planar_report(folder)
+    assert [r.name for r in report.rows] == ["EKF", "RSPKF"] and report.baseline is None
+    assert report.verdicts == []
+    text = render_report(report)
+    assert "<td>–</td>" in text
+    assert [t["name"] for t in _scene(text)["trajectories"]] == ["odometry only", "EKF", "RSPKF"]
+
+
+def test_report_command(tmp_path, capsys):
+    from sigmaslam.cli.main import main
+
+    folder = fake_comparison(tmp_path / "runs")
+    assert main(["report", str(folder), "--title", "T <x>"]) == 0
+    path = folder / "report.html"
+    assert f"report: {path.absolute()}" in capsys.readouterr().out
+    assert "<h1>T &lt;x&gt;</h1>" in path.read_text(encoding="utf-8")
+    assert main(["report", str(tmp_path)]) == 2
+    assert "comparison.json: missing" in capsys.readouterr().err

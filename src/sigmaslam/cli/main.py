@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
     "demo": ("sigmaslam.cli.demo", "demo",
              "Synthetic campus, all four filters, one self-contained report.html."),
+    "report": ("sigmaslam.cli.report", "report", "HTML report of a 'sigmaslam run --filters' folder."),
     "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
     "run": ("sigmaslam.cli.run", "run", "Planar-landmark 3D SLAM on a scan dataset (trajectory, map, metrics)."),
     "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
