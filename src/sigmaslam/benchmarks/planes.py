@@ -5,8 +5,9 @@ on the scanner grid (organized) and on the bare cloud (kd-tree), and, when the o
 is installed, Open3D's ``detect_planar_patches`` (normals by ``estimate_normals`` included in its
 time) and repeated ``segment_plane`` (RANSAC, peel off one plane at a time). Recall and precision
 are against the campus ground truth: the ray labels of every point and the true planes of
-``world.json`` (:mod:`sigmaslam.features.scoring`). Times are wall-clock medians per scan; the
-ratio column is the time relative to sigmaslam's organized extractor.
+``world.json`` (:mod:`sigmaslam.features.scoring`). Times are medians per scan of wall-clock and
+CPU time (all threads; the robust figure on a shared machine); the ratio column is the CPU time
+relative to sigmaslam's organized extractor.
 """
 
 from __future__ import annotations
@@ -127,18 +128,21 @@ def _open3d_ransac(o3d, min_points: int) -> Callable[[CampusScan], Extracted]:
 
 
 def _evaluate(method: Callable[[CampusScan], Extracted], scans: list[CampusScan], repeats: int):
-    times, total = [], ExtractionScore()
+    """Median over scans of the best-of-``repeats`` wall-clock and CPU (all threads) times; scores."""
+    wall, cpu, total = [], [], ExtractionScore()
     method(scans[0])  # warm-up (imports, caches)
     for scan in scans:
-        best = np.inf
+        best_wall = best_cpu = np.inf
         for _ in range(repeats):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             out = method(scan)
-            best = min(best, time.perf_counter() - start)
-        times.append(best)
+            best_wall = min(best_wall, time.perf_counter() - start)
+            best_cpu = min(best_cpu, time.process_time() - start_cpu)
+        wall.append(best_wall)
+        cpu.append(best_cpu)
         total = total + score_extraction(out.segments, out.normals, out.offsets, scan.labels,
                                          scan.true_planes, scan.groups)
-    return float(np.median(times)), total
+    return float(np.median(wall)), float(np.median(cpu)), total
 
 
 def run(quick: bool = False) -> str:
@@ -168,27 +172,29 @@ def run(quick: bool = False) -> str:
         f"### Plane extraction on {n_scans} synthetic campus scans "
         f"({mean_points:.0f} points each on average, 2.5 cm range noise)",
         "",
-        "| method | ms / scan | time ratio | recall | precision | fragments / scan | on clutter / scan "
-        "| normal error ° (median) | d error cm (median) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| method | wall ms / scan | CPU ms / scan | CPU ratio | recall | precision | fragments / scan "
+        "| on clutter / scan | normal error ° (median) | d error cm (median) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     base = None
     for name, method in methods:
         if method is None:
-            lines.append(f"| {name} | not installed | | | | | | | |")
+            lines.append(f"| {name} | not installed | | | | | | | | |")
             continue
-        t, s = _evaluate(method, scans, repeats)
-        base = t if base is None else base
+        t, c, s = _evaluate(method, scans, repeats)
+        base = c if base is None else base
         ang = np.median(s.angle_errors) if s.angle_errors else float("nan")
         dist = 100 * np.median(s.distance_errors) if s.distance_errors else float("nan")
         lines.append(
-            f"| {name} | {1e3 * t:.1f} | {t / base:.2f} | {s.recall:.2f} | {s.precision:.2f} "
+            f"| {name} | {1e3 * t:.1f} | {1e3 * c:.1f} | {c / base:.2f} | {s.recall:.2f} | {s.precision:.2f} "
             f"| {s.fragments / n_scans:.1f} | {s.on_clutter / n_scans:.1f} | {ang:.2f} | {dist:.1f} |"
         )
     lines += [
         "",
         "Recall: visible true planes (≥ 100 labelled points; coplanar planes as one) matched by an "
         "extracted plane (majority of its points on it, normal within 3°, d within 10 cm); precision: "
-        f"extracted planes that match. Fragments: extra matches of an already matched plane. {note}",
+        "extracted planes that match. Fragments: extra matches of an already matched plane. Times: "
+        "median over scans of the best of the repeats; CPU time counts all threads (Open3D runs "
+        f"several), the ratio is against the first row. {note}",
     ]
     return "\n".join(lines)

@@ -80,12 +80,17 @@ def draw_planes(scan, planes, path: Path, title: str) -> None:
     organized = scan.grid_shape is not None
     fig, axes = plt.subplots(1, 3 if organized else 2, figsize=(16 if organized else 11, 5.2))
     order = np.argsort(labels >= 0, kind="stable")  # planes drawn on top of the rest
+    sizes = np.where(labels[order] >= 0, 1.5, 0.4)
+    lo, hi = (np.percentile(pts, [0.5, 99.5], axis=0) if len(pts) else (np.zeros(3), np.ones(3)))
     for ax, (i, j, name) in zip(axes, [(0, 1, "top view (x forward, y left)"), (0, 2, "side view (x, z)")]):
-        ax.scatter(pts[order, i], pts[order, j], s=0.4, c=colours[order], linewidths=0)
+        ax.scatter(pts[order, i], pts[order, j], s=sizes, c=colours[order], linewidths=0)
         for k, p in enumerate(planes):
             h = np.vstack([p.hull, p.hull[:1]])
             ax.plot(h[:, i], h[:, j], lw=0.6, color=cmap(k % 20))
-        ax.set_aspect("equal", adjustable="datalim")
+        pad = 0.05 * max(hi[i] - lo[i], hi[j] - lo[j], 1.0)
+        ax.set_xlim(lo[i] - pad, hi[i] + pad)
+        ax.set_ylim(lo[j] - pad, hi[j] + pad)
+        ax.set_aspect("equal", adjustable="box")
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("m")
     if organized:

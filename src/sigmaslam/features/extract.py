@@ -66,6 +66,15 @@ IntArray = NDArray[np.int64]
 
 #: flatness and merge tests use at most this many (evenly spread) points of a segment
 MAX_TEST_POINTS = 3000
+#: the gap between two segments is measured on at most this many (evenly spread) points of each
+MAX_GAP_POINTS = 2000
+
+
+def _thin(ids: IntArray, at_most: int) -> IntArray:
+    """An even subsample of at most ``at_most`` of ``ids`` (all of them when fewer)."""
+    if len(ids) <= at_most:
+        return ids
+    return ids[np.linspace(0, len(ids) - 1, at_most).astype(np.int64)]
 
 
 @dataclass(frozen=True)
@@ -258,14 +267,14 @@ def grow_regions(graph: csr_matrix, min_points: int) -> IntArray:
 
 # --- step 4: splitting thick segments -------------------------------------------------------------
 
-def _largest_component(edges: tuple[IntArray, IntArray], n_points: int, members: IntArray) -> IntArray:
-    """The members forming the largest connected piece of the graph ``edges`` restricted to them."""
+def _largest_component(edges: tuple[IntArray, IntArray], members: IntArray) -> IntArray:
+    """The members (sorted) forming the largest connected piece of the graph ``edges`` among them."""
     i, j = edges
-    local_id = np.full(n_points, -1, dtype=np.int64)
-    local_id[members] = np.arange(len(members))
-    keep = (local_id[i] >= 0) & (local_id[j] >= 0)
-    sub = coo_matrix((np.ones(int(keep.sum()), dtype=np.int8), (local_id[i[keep]], local_id[j[keep]])),
-                     shape=(len(members), len(members)))
+    n = len(members)
+    li = np.minimum(np.searchsorted(members, i), n - 1)
+    lj = np.minimum(np.searchsorted(members, j), n - 1)
+    keep = (members[li] == i) & (members[lj] == j)
+    sub = coo_matrix((np.ones(int(keep.sum()), dtype=np.int8), (li[keep], lj[keep])), shape=(n, n))
     _, comp = connected_components(sub, directed=False)
     return members[comp == np.argmax(np.bincount(comp))]
 
@@ -280,13 +289,8 @@ def split_segment(
     their inlier count (``|nᵀ(p − m)| ≤ inlier_factor · σ_⊥``, counted on an even subsample of at
     most :data:`MAX_TEST_POINTS` points), refine the best by two least-squares refits on its
     inliers, keep the largest connected piece of the inliers as a plane, remove it.
-    Deterministic: no random sampling.
+    Deterministic: no random sampling. ``members`` is sorted; ``edges`` are the segment's own.
     """
-    i, j = edges
-    inside = np.zeros(len(points), dtype=bool)
-    inside[members] = True
-    keep = inside[i] & inside[j]
-    seg_edges = (i[keep], j[keep])  # the segment's own edges, once
     remaining = members
     planes: list[IntArray] = []
     while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
@@ -309,7 +313,7 @@ def split_segment(
             np.broadcast_to(normal, p.shape), remaining)
         if inl.sum() < params.min_points:
             break
-        piece = _largest_component(seg_edges, len(points), remaining[inl])
+        piece = _largest_component(edges, remaining[inl])
         if len(piece) < params.min_points:
             break
         planes.append(piece)
@@ -340,10 +344,17 @@ def split_thick_segments(
         return labels
     out = labels.copy()
     next_label = n_labels
+    ei, ej = edges
+    same = (labels[ei] == labels[ej]) & (labels[ei] >= 0) & thick[np.maximum(labels[ei], 0)]
+    ei, ej = ei[same], ej[same]
+    by_label = np.argsort(labels[ei], kind="stable")
+    ei, ej = ei[by_label], ej[by_label]
+    edge_starts = np.searchsorted(labels[ei], np.arange(n_labels + 1))
     for s in np.flatnonzero(thick):
         members = order[starts[s]:starts[s + 1]]
         out[members] = -1
-        for piece in split_segment(points, local, edges, members, noise, params):
+        own = (ei[edge_starts[s]:edge_starts[s + 1]], ej[edge_starts[s]:edge_starts[s + 1]])
+        for piece in split_segment(points, local, own, members, noise, params):
             out[piece] = next_label
             next_label += 1
     return compact_labels(out)
@@ -400,13 +411,18 @@ def merge_coplanar_segments(
         return x
 
     groups = {s: members[s] for s in members}
+    boxes = {k: (points[v].min(axis=0), points[v].max(axis=0)) for k, v in members.items()}
     for a, b in zip(a_idx[order], b_idx[order]):
         ra, rb = root(int(a)), root(int(b))
         if ra == rb:
             continue
+        (lo_a, hi_a), (lo_b, hi_b) = boxes[int(a)], boxes[int(b)]
+        if np.linalg.norm(np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))) > params.merge_gap:
+            continue  # their bounding boxes are already too far apart
         if int(a) not in trees:
-            trees[int(a)] = cKDTree(points[members[int(a)]])
-        dist, _ = trees[int(a)].query(points[members[int(b)]], k=1, distance_upper_bound=params.merge_gap)
+            trees[int(a)] = cKDTree(points[_thin(members[int(a)], MAX_GAP_POINTS)])
+        near = points[_thin(members[int(b)], MAX_GAP_POINTS)]
+        dist, _ = trees[int(a)].query(near, k=1, distance_upper_bound=params.merge_gap)
         if not np.any(np.isfinite(dist)):
             continue
         union = np.concatenate([groups[ra], groups[rb]])
