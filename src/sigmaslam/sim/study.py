@@ -35,6 +35,9 @@ from .simulator import TruePath, simulate_path
 
 __all__ = ["StudySettings", "load_checkpoints", "run_study", "write_study"]
 
+#: at most about this many time steps per line in the figures
+_PLOT_POINTS = 1500
+
 #: relative cost of one run step per filter (for scheduling the longest chunks first)
 _COST = {"rspkf": 4.0, "ukf": 1.2, "ckf": 1.2, "ekf": 1.0}
 
@@ -242,7 +245,7 @@ def write_study(
         arrays = r.to_arrays()
         for key in ("position_error", "heading_error", "nees"):  # per-step curves: float32 is plenty
             arrays[key] = arrays[key].astype(np.float32)
-        np.savez_compressed(p, **arrays, true_path=path.poses)
+        np.savez(p, **arrays, true_path=path.poses)  # float data hardly compresses: keep it fast
         written.append(p)
     if figures:
         written += _figures(folder, settings, path, results, summary)
@@ -253,11 +256,13 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
              summary: dict) -> list[Path]:
     from ..eval.plots import plot_error_over_time, plot_nees, plot_planar_map, save_figure
 
-    t = np.arange(path.n_steps + 1) * settings.config.dt
+    T = path.n_steps + 1
+    keep = np.unique(np.r_[np.arange(0, T, max(1, T // _PLOT_POINTS)), T - 1])  # plotted steps
+    t = keep * settings.config.dt
     written = []
-    curves = {n: np.nanmean(r.position_error, axis=0) for n, r in results.items()}
-    spread = {n: (np.nanpercentile(r.position_error, 10, axis=0),
-                  np.nanpercentile(r.position_error, 90, axis=0)) for n, r in results.items()}
+    curves = {n: np.nanmean(r.position_error[:, keep], axis=0) for n, r in results.items()}
+    spread = {n: (np.nanpercentile(r.position_error[:, keep], 10, axis=0),
+                  np.nanpercentile(r.position_error[:, keep], 90, axis=0)) for n, r in results.items()}
     M = settings.runs
     fig = plot_error_over_time(curves, t, spread=spread, xlabel="time [s]",
                                ylabel="average position error norm [m]",
@@ -266,13 +271,13 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
     save_figure(fig, p)
     written.append(p)
 
-    paths = {"truth": path.poses[:, :2]}
+    paths = {"truth": path.poses[keep, :2]}
     est_lm, est_cov = {}, {}
     for n, r in results.items():
-        paths[n] = r.path[0, :, :2]
-        keep = np.isfinite(r.landmarks[0, :, 0])
-        est_lm[n] = r.landmarks[0, keep]
-        est_cov[n] = r.landmark_cov[0, keep]
+        paths[n] = r.path[0, keep, :2]
+        mapped = np.isfinite(r.landmarks[0, :, 0])
+        est_lm[n] = r.landmarks[0, mapped]
+        est_cov[n] = r.landmark_cov[0, mapped]
     fig = plot_planar_map(paths, true_landmarks=settings.sim_map.landmarks, estimated_landmarks=est_lm,
                           landmark_covariances=est_cov, waypoints=settings.sim_map.waypoints,
                           title="Feature map and estimated paths (run 0)")
@@ -285,7 +290,7 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
     for n, r in results.items():
         if n == ref or M < 2:
             continue
-        d = results[ref].position_error - r.position_error  # paired by run: common random numbers
+        d = results[ref].position_error[:, keep] - r.position_error[:, keep]  # paired by run (CRN)
         mean = np.nanmean(d, axis=0)
         half = 1.96 * np.nanstd(d, axis=0, ddof=1) / np.sqrt(M)
         diffs[f"{ref} − {n}"] = mean
@@ -300,7 +305,7 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
         save_figure(fig, p)
         written.append(p)
 
-    nees = {n: np.nanmean(r.nees, axis=0) for n, r in results.items()}
+    nees = {n: np.nanmean(r.nees[:, keep], axis=0) for n, r in results.items()}
     band = tuple(next(iter(summary["filters"].values()))["nees"]["band"])
     fig = plot_nees(nees, band, 3, t, xlabel="time [s]",
                     title=f"Vehicle NEES averaged over {M} runs, 95% χ² band")
