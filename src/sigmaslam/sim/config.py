@@ -87,6 +87,9 @@ class SimConfig:
         if self.fov > 360:
             raise ParameterError(f"sim setting fov must be at most 360 degrees, got {self.fov}")
         ratio = self.observation_interval / self.dt
+        if not 0.5 <= ratio < 2**53:  # 0 control steps between observations, or no whole number
+            raise ParameterError(f"observation_interval {self.observation_interval} s is not 1 or more "
+                                 f"control steps of dt = {self.dt} s")
         if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
             raise ParameterError(
                 f"observation_interval {self.observation_interval} s is not a whole number of "
