@@ -9,7 +9,8 @@ output folder (not even a half-written one).
 The generators produce truncated lines, wrong column counts, non-numeric tokens, NaN/Inf, huge
 values, empty files, binary garbage, odd line endings (CR, CRLF, form feed), missing companions
 (a ``.3d`` without its ``.pose``), gaps in the scan numbering and malformed ``metadata.json``.
-Counts of the cases tried: ``pytest tests/test_fuzz_readers.py --hypothesis-show-statistics``.
+Counts of the cases tried: ``pytest tests/test_fuzz_readers.py --hypothesis-show-statistics``; a
+deeper search: ``SIGMASLAM_FUZZ_EXAMPLES=2000 pytest tests/test_fuzz_readers.py``.
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ from sigmaslam.errors import InputError
 from sigmaslam.sim import config as sim_config
 from sigmaslam.sim import maps
 
-FUZZ = settings(max_examples=80, deadline=None, database=None,
+#: examples per property; SIGMASLAM_FUZZ_EXAMPLES=2000 for a deeper (slower) search
+EXAMPLES = int(os.environ.get("SIGMASLAM_FUZZ_EXAMPLES", "80"))
+FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-FUZZ_CLI = settings(max_examples=25, deadline=None, database=None,
+FUZZ_CLI = settings(max_examples=max(1, EXAMPLES * 5 // 16), deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
