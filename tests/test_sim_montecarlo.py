@@ -138,7 +138,7 @@ def test_cli_sim2d(tmp_path, capsys):
     mp.write_text(SMALL, encoding="utf-8")
     out = tmp_path / "study"
     code = main(["sim2d", "--filters", "ekf,rspkf", "--runs", "2", "--map", str(mp), "--workers", "1",
-                 "--observation-interval", "1.0", "--out", str(out)])
+                 "--observation-interval", "1.0", "--crlb", "--out", str(out)])
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["filters"]) == {"ekf", "rspkf"}
@@ -149,6 +149,10 @@ def test_cli_sim2d(tmp_path, capsys):
         assert (out / fig).stat().st_size > 1000
     assert not (tmp_path / ".study.checkpoints").exists()  # removed once the study is written
     assert "no verdict" in summary["verdict"]  # neither UKF nor CKF was run
+    # the posterior Cramér-Rao bound: a lower bound on the RMSE of every filter
+    assert 0 < summary["crlb"]["position_rmse_bound"]["time_rms"] < 2.0
+    assert all(e["crlb"]["ratio_rms"] > 0.5 for e in summary["filters"].values())
+    assert (out / "crlb.csv").read_text().startswith("t,position_rmse_bound_m,")
     assert "paper's claim" in capsys.readouterr().out
 
 

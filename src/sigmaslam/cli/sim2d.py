@@ -57,12 +57,15 @@ def _sim_options(f):
 @click.option("--loops", type=click.IntRange(min=1), default=None, help="Times the route is driven.")
 @_sim_options
 @click.option("--fresh", is_flag=True, help="Ignore checkpoints of an interrupted run with these settings.")
+@click.option("--crlb/--no-crlb", default=False, show_default=True,
+              help="Also compute the posterior Cramér-Rao bound of the study (docs/crlb.md).")
 @click.option("--no-figures", is_flag=True, help="Skip the figures.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Output folder (replaced atomically when the study finishes).")
 def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file: Path | None, mode: str,
           association: str, workers: int | None, dask_address: str | None, chunk_size: int,
-          loops: int | None, fresh: bool, no_figures: bool, out: Path, **sim_flags: float | None) -> None:
+          loops: int | None, fresh: bool, crlb: bool, no_figures: bool, out: Path,
+          **sim_flags: float | None) -> None:
     """Monte Carlo study of 2D point-landmark SLAM on the paper's simulator.
 
     Every filter sees the same simulated noise in run i (common random numbers), so the summary
@@ -78,7 +81,7 @@ def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file
     from ..sim.config import SimConfig, load_config
     from ..sim.maps import default_map, read_map
     from ..sim.montecarlo import summarize
-    from ..sim.study import StudySettings, run_study, write_study
+    from ..sim.study import StudySettings, add_crlb, run_study, write_study
 
     names = [f.strip().lower() for f in filters.split(",") if f.strip()]
     unknown = [f for f in names if f not in RULE_NAMES]
@@ -111,11 +114,12 @@ def sim2d(filters: str, runs: int, seed: int, map_file: Path | None, config_file
     if resumed:
         err.print(f"resumed {resumed} finished runs from {checkpoints}")
     summary = summarize(results)
+    bound = add_crlb(settings, path, results, summary) if crlb else None
     cpu = sum(e["cpu_seconds"] for e in summary["filters"].values())
     summary["execution"] = {"run_seconds": time.perf_counter() - t_start, "chunk_cpu_seconds": cpu,
                             "workers": n_workers, "dask": dask_address, "resumed_runs": resumed}
     with atomic_output_dir(out) as tmp:
-        write_study(tmp, settings, path, results, summary, figures=not no_figures)
+        write_study(tmp, settings, path, results, summary, figures=not no_figures, bound=bound)
     shutil.rmtree(checkpoints, ignore_errors=True)
     _print_summary(summary, out)
     err.print(f"finished in {time.perf_counter() - t_start:.1f} s "
@@ -142,5 +146,9 @@ def _print_summary(summary: dict, out: Path) -> None:
     con.print(table)
     for p in summary["paired"]:
         con.print(p["sentence"])
+    if "crlb" in summary:
+        ratios = ", ".join(f"{n} {e['crlb']['ratio_rms']:.2f}" for n, e in summary["filters"].items())
+        con.print(f"PCRB: position RMSE bound {summary['crlb']['position_rmse_bound']['time_rms']:.3f} m "
+                  f"(time-RMS); filter RMSE / bound: {ratios}")
     con.print(summary["verdict"])
     con.print(f"results in {out}")

@@ -33,7 +33,7 @@ from .maps import SimMap
 from .montecarlo import ASSOCIATIONS, MODES, ChunkResult, ChunkTask, merge_chunks, plan_chunks, run_chunk
 from .simulator import TruePath, simulate_path
 
-__all__ = ["StudySettings", "load_checkpoints", "run_study", "write_study"]
+__all__ = ["StudySettings", "add_crlb", "load_checkpoints", "run_study", "write_study"]
 
 #: at most about this many time steps per line in the figures
 _PLOT_POINTS = 1500
@@ -221,13 +221,44 @@ def _per_run_rows(results: dict[str, ChunkResult]) -> list[dict]:
     return rows
 
 
+def add_crlb(settings: StudySettings, path: TruePath, results: dict[str, ChunkResult], summary: dict):
+    """Compute the posterior Cramér-Rao bound of the study (:mod:`sigmaslam.eval.crlb`) and add it
+    to ``summary``: per filter ``crlb`` (RMSE-to-bound ratios) and a top-level ``crlb`` entry.
+    Returns the :class:`~sigmaslam.eval.crlb.CrlbResult` (for Fig. 1 and ``crlb.csv``)."""
+    from ..eval.crlb import crlb_for_simulation, rmse_to_bound
+
+    bound = crlb_for_simulation(settings.config, settings.sim_map, path=path)
+    for name, r in results.items():
+        summary["filters"][name]["crlb"] = rmse_to_bound(r.position_error, bound,
+                                                         heading_error=r.heading_error)
+    b, hb = bound.position_rmse_bound[1:], np.degrees(bound.heading_bound[1:])
+    summary["crlb"] = {
+        "position_rmse_bound": {"time_rms": float(np.sqrt(np.mean(b**2))), "max": float(np.max(b)),
+                                "final": float(b[-1])},
+        "heading_bound_deg": {"time_rms": float(np.sqrt(np.mean(hb**2))), "max": float(np.max(hb)),
+                              "final": float(hb[-1])},
+        "method": bound.method,
+    }
+    return bound
+
+
 def write_study(
     folder: Path, settings: StudySettings, path: TruePath, results: dict[str, ChunkResult], summary: dict,
-    figures: bool = True,
+    figures: bool = True, bound=None,
 ) -> list[Path]:
-    """Write ``summary.json``, ``runs.csv``, ``runs/<filter>.npz`` and the figures; return the files."""
+    """Write ``summary.json``, ``runs.csv``, ``runs/<filter>.npz`` and the figures; return the files.
+
+    With ``bound`` (from :func:`add_crlb`) also ``crlb.csv`` and the bound in Fig. 1.
+    """
     folder = Path(folder)
     written = []
+    if bound is not None:
+        p = folder / "crlb.csv"
+        t = np.arange(path.n_steps + 1) * settings.config.dt
+        rows = [f"{a:.4f},{b:.6g},{np.degrees(c):.6g}"
+                for a, b, c in zip(t, bound.position_rmse_bound, bound.heading_bound)]
+        p.write_text("t,position_rmse_bound_m,heading_bound_deg\n" + "\n".join(rows) + "\n", encoding="utf-8")
+        written.append(p)
     doc = {"settings": settings.describe(), "steps": path.n_steps,
            "observations": len(path.observation_steps), "route_completed": path.completed, **summary}
     p = folder / "summary.json"
@@ -248,12 +279,12 @@ def write_study(
         np.savez(p, **arrays, true_path=path.poses)  # float data hardly compresses: keep it fast
         written.append(p)
     if figures:
-        written += _figures(folder, settings, path, results, summary)
+        written += _figures(folder, settings, path, results, summary, bound)
     return written
 
 
 def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dict[str, ChunkResult],
-             summary: dict) -> list[Path]:
+             summary: dict, bound=None) -> list[Path]:
     from ..eval.plots import plot_error_over_time, plot_nees, plot_planar_map, save_figure
 
     T = path.n_steps + 1
@@ -267,6 +298,10 @@ def _figures(folder: Path, settings: StudySettings, path: TruePath, results: dic
     fig = plot_error_over_time(curves, t, spread=spread, xlabel="time [s]",
                                ylabel="average position error norm [m]",
                                title=f"Average position error norm over {M} runs (band: 10-90% of runs)")
+    if bound is not None:  # an RMSE bound: the mean error norm may lie below it (E‖e‖ ≤ √E‖e‖²)
+        fig.axes[0].plot(t, bound.position_rmse_bound[keep], "--", color="black", lw=1.1,
+                         label="PCRB (bound on the RMSE)")
+        fig.axes[0].legend(loc="best", fontsize="small")
     p = folder / "fig1_position_error.png"
     save_figure(fig, p)
     written.append(p)
