@@ -26,9 +26,13 @@ def synth(out: Path, scans: int, seed: int, world_seed: int, workers: int | None
 
     from ..datasets.campus import generate_campus
     from ..datasets.trajectory import read_tum
+    from .run import _progress_bar
 
     start = time.perf_counter()
-    path = generate_campus(out, scans, seed, world_seed=world_seed, workers=workers, labels=labels)
+    bar, progress = _progress_bar()
+    with bar:
+        path = generate_campus(out, scans, seed, world_seed=world_seed, workers=workers, labels=labels,
+                               progress=progress)
     _, truth = read_tum(path / "groundtruth.txt")
     _, odo = read_tum(path / "odometry.txt")
     drift = np.linalg.norm(truth[:, :3, 3] - odo[:, :3, 3], axis=1)

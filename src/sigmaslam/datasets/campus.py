@@ -20,8 +20,10 @@ beginning of the default 468-scan one.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -43,6 +45,8 @@ Array = NDArray[np.float64]
 
 #: bump when the generated data changes, so cached copies are regenerated
 CAMPUS_VERSION = 3
+#: scans simulated per task handed to a worker process (a progress step)
+SCANS_PER_TASK = 8
 #: decimals of a centimetre written to the .3d files (1 → 0.1 mm, far below the range noise)
 POINT_DECIMALS = 1
 
@@ -81,8 +85,8 @@ def _scan_rng(seed: int, number: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, 0x5CA9, number]))
 
 
-def _write_scans(task: tuple) -> None:
-    """Worker: simulate and write the scans of one chunk (runs in a separate process)."""
+def _write_scans(task: tuple) -> int:
+    """Worker: simulate and write the scans of one chunk (runs in a separate process); returns their count."""
     world, scanner, out, seed, numbers, truth, odo, labels = task
     for number, T, T_odo in zip(numbers, truth, odo):
         points, lab = simulate_scan(world, T, _scan_rng(seed, number), scanner)
@@ -90,12 +94,13 @@ def _write_scans(task: tuple) -> None:
         write_pose(out / scan_file_name(number, ".pose"), T_odo)
         if labels:
             np.save(out / scan_file_name(number, ".labels.npy"), lab.astype(np.int16), allow_pickle=False)
+    return len(numbers)
 
 
 def generate_campus(out_dir: str | os.PathLike[str], n_scans: int = DEFAULT_SCANS, seed: int = 0, *,
                     world_seed: int = 0, scanner: RotatingScanner | None = None,
                     odometry: OdometryErrorModel | None = None, workers: int | None = None,
-                    labels: bool = False) -> Path:
+                    labels: bool = False, progress: Callable[[str, int, int], None] | None = None) -> Path:
     """Write the synthetic campus as a uos folder ``out_dir`` and return its path.
 
     Args:
@@ -106,6 +111,7 @@ def generate_campus(out_dir: str | os.PathLike[str], n_scans: int = DEFAULT_SCAN
         scanner, odometry: sensor and odometry-error parameters (defaults as documented).
         workers: processes for the ray casting (default: up to 2, one per CPU).
         labels: also write ``scanNNN.labels.npy`` (int16 hit label per ray, grid order).
+        progress: called as ``progress("synth", scans_done, n_scans)`` as the scans are written.
     """
     if n_scans < 1:
         raise ParameterError(f"n_scans must be at least 1, got {n_scans}")
@@ -115,16 +121,21 @@ def generate_campus(out_dir: str | os.PathLike[str], n_scans: int = DEFAULT_SCAN
     truth, odo = campus_poses(n_scans, seed, world, odometry)
     numbers = list(range(n_scans))
     workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
-    chunks = np.array_split(np.arange(n_scans), min(n_scans, 4 * workers))
+    chunks = np.array_split(np.arange(n_scans), -(-n_scans // SCANS_PER_TASK))
     with atomic_output_dir(out_dir) as tmp:
         tasks = [(world, scanner, tmp, seed, [numbers[i] for i in c], truth[c], odo[c], labels)
                  for c in chunks if c.size]
-        if workers == 1:
-            for task in tasks:
-                _write_scans(task)
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                list(pool.map(_write_scans, tasks))
+        done = 0
+        with contextlib.ExitStack() as stack:
+            if workers == 1:
+                results = map(_write_scans, tasks)
+            else:
+                pool = stack.enter_context(ProcessPoolExecutor(max_workers=workers))
+                results = pool.map(_write_scans, tasks)
+            for written in results:
+                done += written
+                if progress is not None:
+                    progress("synth", done, n_scans)
         write_tum(tmp / GROUND_TRUTH_FILE, truth, np.arange(n_scans, dtype=float))
         write_tum(tmp / "odometry.txt", odo, np.arange(n_scans, dtype=float))
         info = {
