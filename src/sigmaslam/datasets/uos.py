@@ -107,6 +107,7 @@ def read_points(path: str | os.PathLike[str], min_range: float = MIN_RANGE, max_
     Raises:
         InputError: for a malformed line (``path:line: message``) or a grid that does not fit.
     """
+    check_range_limits(min_range, max_range)  # before reading, not after
     table = read_numeric_table(path, {3, 4})
     raw = points_from_uos(table[:, :3])
     if grid_shape == _AUTO:
