@@ -187,3 +187,33 @@ def test_bad_parameters_and_input_are_reported():
         extract_planes(np.zeros((10, 2)))
     with pytest.raises(ParameterError):
         extract_planes(np.full((100, 3), np.nan))
+
+
+def test_range_noise_is_estimated_per_scan_and_projected_on_normals(court):
+    """σ_r is recovered from the local planes (2 cm in the scene); σ_⊥ = σ_r |nᵀu| floored."""
+    from sigmaslam.features.neighbourhoods import GridMoments, grid_index
+    from sigmaslam.features.noise import RangeNoise
+
+    index = grid_index(len(court.points), court.grid_shape, court.valid)
+    local = GridMoments(court.points, index).planes(5)
+    est = RangeNoise.estimate(court.points, local, 25, 0.25, 8, 0.005)
+    assert 0.015 < np.median(est.sigma_r) < 0.025
+    given = RangeNoise.given(court.points, 0.02, 0.001, 0.005)
+    r = np.linalg.norm(court.points, axis=1)
+    np.testing.assert_allclose(given.sigma_r, 0.02 + 0.001 * r)
+    head_on = given.beam.copy()  # a normal along the beam sees the full range noise
+    np.testing.assert_allclose(given.along(head_on), np.maximum(given.sigma_r, 0.005))
+    grazing = np.cross(given.beam, [0.0, 0.0, 1.0])  # perpendicular to the beam: only the floor
+    ok = np.linalg.norm(grazing, axis=1) > 0.5
+    grazing[ok] /= np.linalg.norm(grazing[ok], axis=1, keepdims=True)
+    np.testing.assert_allclose(given.along(grazing[ok], np.flatnonzero(ok)), 0.005, atol=1e-12)
+
+
+def test_full_turn_grids_are_joined_across_their_seam():
+    from sigmaslam.features.neighbourhoods import grid_index, wrapping_axes
+
+    full = scan_scene(courtyard(), rows=40, cols=120, az_range=(-180.0, 180.0), seed=8)
+    half = scan_scene(courtyard(), rows=40, cols=120, az_range=(-90.0, 90.0), seed=8)
+    for sc, expected in ((full, (False, True)), (half, (False, False))):
+        index = grid_index(len(sc.points), sc.grid_shape, sc.valid)
+        assert wrapping_axes(sc.points, index) == expected

@@ -12,9 +12,11 @@ relative to sigmaslam's organized extractor.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -145,6 +147,41 @@ def _evaluate(method: Callable[[CampusScan], Extracted], scans: list[CampusScan]
     return float(np.median(wall)), float(np.median(cpu)), total
 
 
+def indoor_folder() -> Path | None:
+    """The real 3DTK indoor scans (``$SIGMASLAM_SHARED`` or ``../shared`` beside the clone), if present."""
+    root = os.environ.get("SIGMASLAM_SHARED")
+    base = Path(root) if root else Path(__file__).resolve().parents[4] / "shared"
+    folder = base / "data" / "3dtk-indoor"
+    return folder if (folder / "scan000.3d").is_file() else None
+
+
+def _indoor_table(o3d, repeats: int) -> list[str]:
+    """Time per real 3DTK scan (no ground truth: planes of at least 2 m² are counted)."""
+    from ..datasets.uos import UosDataset
+
+    folder = indoor_folder()
+    if folder is None:
+        return []
+    lines = ["", "Real 3DTK indoor scans (`../shared/data/3dtk-indoor`, organized 226 × 360; no ground "
+             "truth, so only the count of planes / patches):",
+             "", "| scan | points | method | CPU ms | planes |", "|---|---:|---|---:|---:|"]
+    for scan in UosDataset(folder):
+        runs = [("sigmaslam, scanner grid", lambda s=scan: extract_planes(s.points, s.grid_shape, s.valid))]
+        if o3d is not None:
+            no_labels = np.zeros(len(scan.points), np.int64)
+            cs = CampusScan(scan.points, scan.grid_shape, scan.valid, no_labels, {}, {})
+            runs.append(("Open3D detect_planar_patches", lambda cs=cs: _open3d_patches(o3d, 40)(cs)))
+        for name, fn in runs:
+            best, out = np.inf, None
+            for _ in range(repeats):
+                start = time.process_time()
+                out = fn()
+                best = min(best, time.process_time() - start)
+            count = len(out.segments) if isinstance(out, Extracted) else len(out)
+            lines.append(f"| {scan.index} | {len(scan.points)} | {name} | {1e3 * best:.0f} | {count} |")
+    return lines
+
+
 def run(quick: bool = False) -> str:
     """Markdown table: per-scan time (median of the best of ``repeats``), ratio, recall, precision."""
     from ..errors import MissingExtraError, require
@@ -167,6 +204,7 @@ def run(quick: bool = False) -> str:
     except MissingExtraError as exc:
         note = f"\nOpen3D rows missing: {exc}\n"
         methods += [("Open3D detect_planar_patches", None), ("Open3D segment_plane (repeated)", None)]
+        o3d = None
     mean_points = np.mean([len(s.points) for s in scans])
     lines = [
         f"### Plane extraction on {n_scans} synthetic campus scans "
@@ -197,4 +235,6 @@ def run(quick: bool = False) -> str:
         "median over scans of the best of the repeats; CPU time counts all threads (Open3D runs "
         f"several), the ratio is against the first row. {note}",
     ]
+    if not quick:
+        lines += _indoor_table(o3d, repeats)
     return "\n".join(lines)
