@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
              "Synthetic campus, all four filters, one self-contained report.html."),
     "report": ("sigmaslam.cli.report", "report", "HTML report of a 'sigmaslam run --filters' folder."),
     "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
+    "reference": ("sigmaslam.cli.reference", "reference", "Batch smoothing reference (GTSAM) of a finished run."),
     "run": ("sigmaslam.cli.run", "run", "Planar-landmark 3D SLAM on a scan dataset (trajectory, map, metrics)."),
     "slam2d": ("sigmaslam.cli.slam2d", "slam2d",
                "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),

@@ -56,6 +56,8 @@ class NoiseSettings:
         measurement_inflation: factor on the standard deviations of the extractor's (n, d) fit
             covariance (model error the least-squares fit does not see).
         normal_floor: floor on the standard deviation of each normal component (rad).
+        level_normal_floor: the same for planes within 30° of level in the sensor frame (ground,
+            ceilings): real ground bends gently, so one infinite plane fits it only locally.
         distance_floor: floor on the standard deviation of d (m).
         initial_sigma: standard deviation of the first pose (position m, angles rad); the map is
             anchored at the first ``.pose``.
@@ -65,6 +67,7 @@ class NoiseSettings:
     odometry_scale: tuple[float, ...] = (0.02, 0.02, 0.0, 0.0, 0.0, 0.003)
     measurement_inflation: float = 3.0
     normal_floor: float = float(np.deg2rad(0.5))
+    level_normal_floor: float = float(np.deg2rad(0.5))
     distance_floor: float = 0.02
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
 
@@ -190,6 +193,9 @@ class PlanarSlam:
             row = d.to_dict()
             if d.kind == "new":
                 row["landmark"] = next(new_iter)
+            # the measurement as the filter used it, so a batch reference can rebuild its factor
+            row.update(z=z[d.measurement].tolist(), R=R[d.measurement].tolist(),
+                       centroid=np.asarray(planes[d.measurement].centroid, float).tolist())
             decisions.append(row)
         nv = self.state.vehicle_size
         return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
@@ -203,8 +209,10 @@ class PlanarSlam:
         if not planes:
             return np.zeros((0, 4)), np.zeros((0, 4, 4))
         z = np.array([p.vector for p in planes])
-        R = np.array([plane_measurement_noise(p.covariance, noise.measurement_inflation,
-                                              noise.normal_floor, noise.distance_floor) for p in planes])
+        level = np.abs(z[:, 2]) > np.cos(np.deg2rad(30.0))  # ground-like (or ceiling) in the sensor frame
+        floors = np.where(level, noise.level_normal_floor, noise.normal_floor)
+        R = np.array([plane_measurement_noise(p.covariance, noise.measurement_inflation, f,
+                                              noise.distance_floor) for p, f in zip(planes, floors)])
         return z, R
 
     def candidates(self) -> list[int]:
