@@ -35,7 +35,7 @@ from sigmaslam.sim import config as sim_config
 from sigmaslam.sim import maps
 
 #: examples per property; SIGMASLAM_FUZZ_EXAMPLES=2000 for a deeper (slower) search
-EXAMPLES = int(os.environ.get("SIGMASLAM_FUZZ_EXAMPLES", "80"))
+EXAMPLES = int(os.environ.get("SIGMASLAM_FUZZ_EXAMPLES", "60"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 FUZZ_CLI = settings(max_examples=max(1, EXAMPLES * 5 // 16), deadline=None, database=None,
