@@ -106,8 +106,9 @@ def run(quick: bool = False) -> str:
              "dense SLAM covariance; times in ms (best of repeats). The full-state RSPKF is skipped at "
              "1000 landmarks: its N_max·2n = 40,000 points of dimension n = 2003 need 640 MB per call.", "",
              "| landmarks | n | rule | update partial | update full | full / partial | "
-             "predict partial | predict full | full / partial | update vs EKF (partial) |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "predict partial | predict full | full / partial | step (predict + update) full / partial | "
+             "update vs EKF (partial) |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     partial_times: dict[str, dict[int, float]] = {r: {} for r in rules}
     for n_lm in sizes:
         n = 3 + 2 * n_lm
@@ -130,10 +131,13 @@ def run(quick: bool = False) -> str:
                 return "skipped" if not np.isfinite(t) else _fmt(t)
 
             def ratio(a: float, b: float) -> str:
-                return "–" if not np.isfinite(a) else f"{a / b:.0f}×"
+                if not np.isfinite(a):
+                    return "–"
+                return f"{a / b:.1f}×" if a / b < 10 else f"{a / b:.0f}×"
 
             lines.append(f"| {n_lm} | {n} | {rule_name} | {_fmt(up)} | {cell(uf)} | {ratio(uf, up)} | "
-                         f"{_fmt(pp)} | {cell(pf)} | {ratio(pf, pp)} | {up / ekf_partial:.1f}× |")
+                         f"{_fmt(pp)} | {cell(pf)} | {ratio(pf, pp)} | {ratio(pf + uf, pp + up)} | "
+                         f"{up / ekf_partial:.1f}× |")
     lines += ["", "Growth of the partial-state update with the state size (O(n²) predicts the n² ratio):",
               "",
               "| rule | " + " | ".join(f"{a} → {b} landmarks" for a, b in itertools.pairwise(sizes)) + " |",
