@@ -99,6 +99,18 @@ class Planar2DProblem:
         return len(self.initial_poses)
 
 
+def noise_settings(settings: dict):
+    """The run's :class:`~sigmaslam.pipeline.planar.NoiseSettings` from its settings dict (unknown
+    keys ignored)."""
+    from dataclasses import fields
+
+    from ..pipeline.planar import NoiseSettings
+
+    known = {f.name for f in fields(NoiseSettings)}
+    return NoiseSettings(**{k: tuple(v) if isinstance(v, list) else v
+                            for k, v in settings.get("noise", {}).items() if k in known})
+
+
 def plane_in_world(T: Array, z: Array) -> Array:
     """Eq 32: a plane ``[n_L, d_L]`` measured at pose ``T`` in the world frame, ``[R n_L, d_L − n_Wᵀp]``."""
     n_w = T[:3, :3] @ z[:3]
@@ -125,13 +137,11 @@ def planar_problem(
             first measurement at its pose's initial value (eq 32).
         settings: the run's :class:`~sigmaslam.pipeline.planar.SlamSettings` as a dict (its noise).
     """
-    from ..pipeline.planar import NoiseSettings
     from ..slam.planes import odometry_increment
 
     odo = np.asarray(odometry_poses, dtype=float)
     init = np.asarray(initial_poses, dtype=float)
-    noise = NoiseSettings(**{k: tuple(v) if isinstance(v, list) else v
-                             for k, v in settings.get("noise", {}).items()})
+    noise = noise_settings(settings)
     u = odometry_increment(odo[:-1], odo[1:]) if len(odo) > 1 else np.zeros((0, 6))
     Q = np.array([noise.odometry_covariance(ui) for ui in u]).reshape(-1, 6, 6)
     sp, sa = noise.initial_sigma

@@ -11,23 +11,23 @@ past).
 
 The measurements come from the association log, which records each plane's ``z = [n_L, d_L]``, its
 noise ``R`` and its centroid as the filter used them. For older logs without them, pass the run's
-re-extracted planes (``sequence``): the noise is then rebuilt as the filter built it
-(:func:`~sigmaslam.slam.planes.plane_measurement_noise` with the run's inflation and floors, after
-the ``min_points`` filter), and the number of planes per scan must match the log.
+re-extracted planes (``sequence``): the noise is then rebuilt by the filter's own code with the
+run's noise settings (after the ``min_points`` filter), and the number of planes per scan must
+match the log.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..geometry import state_to_pose
-from ..slam.planes import plane_measurement_noise
-from .problem import PlanarProblem, planar_problem
+from .problem import PlanarProblem, noise_settings, planar_problem
 
 Array = NDArray[np.float64]
 
@@ -50,18 +50,18 @@ def logged(decisions: Sequence[dict]) -> bool:
 
 
 def measurements_from_sequence(sequence: Sequence, settings: dict) -> list[list[Measurement]]:
-    """Per scan, every plane the filter saw (``min_points`` applied), with R as the filter built it."""
-    noise = settings.get("noise", {})
-    inflation = float(noise.get("measurement_inflation", 3.0))
-    nf = float(noise.get("normal_floor", np.deg2rad(0.5)))
-    df = float(noise.get("distance_floor", 0.02))
+    """Per scan, every plane the filter saw (``min_points`` applied), with R as the filter builds it
+    (:meth:`~sigmaslam.pipeline.planar.PlanarSlam.measurements` with the run's noise settings)."""
+    from ..pipeline.planar import PlanarSlam
+
+    holder = SimpleNamespace(settings=SimpleNamespace(noise=noise_settings(settings)))
     min_points = int(settings.get("min_points", 0))
     out = []
     for item in sequence:
-        out.append([Measurement(np.asarray(p.vector, dtype=float),
-                                plane_measurement_noise(p.covariance, inflation, nf, df),
-                                np.asarray(p.centroid, dtype=float), np.asarray(p.hull, dtype=float))
-                    for p in item.planes if p.n_points >= min_points])
+        planes = [p for p in item.planes if p.n_points >= min_points]
+        z, R = PlanarSlam.measurements(holder, planes)
+        out.append([Measurement(zi, Ri, np.asarray(p.centroid, dtype=float), np.asarray(p.hull, dtype=float))
+                    for zi, Ri, p in zip(z, R, planes)])
     return out
 
 
