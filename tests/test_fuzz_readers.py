@@ -903,3 +903,30 @@ def test_every_seed_option_rejects_negative_seeds():
                     assert ok, f"sigmaslam {name} --{p.name.replace('_', '-')} accepts negative seeds"
                     checked.append(f"{name} {p.name}")
     assert len(checked) >= 3, checked
+
+
+@FUZZ_CLI
+@given(case=map_files(), values=st.dictionaries(st.sampled_from(SIM_KEYS), CONFIG_VALUES, max_size=3),
+       which=st.sampled_from(["map", "config"]))
+def test_fuzz_cli_sim2d_bad_map_or_config(case, values, which):
+    """A study with a broken map or config stops before it starts: status 2, one line, no folder."""
+    from sigmaslam.cli.main import COMMANDS
+
+    assume("sim2d" in COMMANDS)
+    with tempfile.TemporaryDirectory() as d:
+        if which == "map":
+            path = _write(d, "route.map", case[0])
+            reader = maps.read_map
+        else:
+            path = _write(d, "study.json", json.dumps(values).encode())
+            reader = sim_config.load_config
+        try:
+            reader(path)
+        except InputError:
+            pass
+        else:
+            assume(False)  # a valid file would run a whole study: not this property
+        out = Path(d) / "out"
+        status, _, err = run_cli(["sim2d", "--runs", "1", "--filters", "ekf", "--workers", "1",
+                                  "--no-figures", f"--{which}", str(path), "--out", str(out)])
+        assert_user_error(status, err, out, {path.name})
