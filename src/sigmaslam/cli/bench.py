@@ -14,6 +14,7 @@ BENCHMARKS: dict[str, str] = {
     "filters": "filters",
     "planar3d": "planar3d",
     "planes": "planes",
+    "reference": "reference",
     "slam2d": "slam2d",
 }
 
