@@ -75,6 +75,10 @@ def test_ape_constant_translation_offset():
     ape = M.absolute_pose_error(T_est, T)
     np.testing.assert_allclose(ape.translation, 0.5)
     assert ape.to_dict()["translation"]["rmse"] == pytest.approx(0.5)
+    batched = M.absolute_pose_error(np.stack([T_est, T]), np.stack([T, T]))
+    assert batched.translation.shape == (2, 30) and np.allclose(batched.translation[1], 0.0)
+    with pytest.raises(ParameterError):
+        M.absolute_pose_error(np.stack([T_est, T]), np.stack([T, T]), align="se3")
 
 
 def test_rpe_ignores_global_offset_and_sees_drift():

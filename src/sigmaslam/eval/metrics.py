@@ -200,7 +200,8 @@ def absolute_pose_error(T_est: ArrayLike, T_true: ArrayLike, align: str | None =
 
     The primed estimate is A·T̂_k with A the alignment: none (``align=None``, the default, for
     estimates already in the truth's frame), ``"se3"`` (Umeyama rigid fit of the positions) or
-    ``"sim3"`` (with scale, for monocular-style trajectories).
+    ``"sim3"`` (with scale, for monocular-style trajectories). Without alignment, leading batch
+    axes (runs) are allowed: ``(..., T, 4, 4)``.
     """
     T_est, T_true = _as_poses(T_est, "estimate"), _as_poses(T_true, "truth")
     if T_est.shape != T_true.shape:
@@ -209,6 +210,8 @@ def absolute_pose_error(T_est: ArrayLike, T_true: ArrayLike, align: str | None =
     if align is not None:
         if align not in ("se3", "sim3"):
             raise ParameterError(f"unknown alignment {align!r} (use None, 'se3' or 'sim3')")
+        if T_est.ndim != 3:
+            raise ParameterError("alignment needs one trajectory (T, 4, 4); align batched runs one by one")
         R, t, s = umeyama_alignment(T_est[..., :3, 3].reshape(-1, 3), T_true[..., :3, 3].reshape(-1, 3),
                                     with_scale=align == "sim3")
         A = make_pose(R, t)
