@@ -187,6 +187,10 @@ def test_bad_parameters_and_input_are_reported():
         extract_planes(np.zeros((10, 2)))
     with pytest.raises(ParameterError):
         extract_planes(np.full((100, 3), np.nan))
+    with pytest.raises(ParameterError, match="grid"):
+        extract_planes(np.ones((100, 3)), grid_shape=(10, 11))
+    with pytest.raises(ParameterError, match="valid mask"):
+        extract_planes(np.ones((100, 3)), grid_shape=(10, 11), valid=np.ones(110, bool))
 
 
 def test_range_noise_is_estimated_per_scan_and_projected_on_normals(court):

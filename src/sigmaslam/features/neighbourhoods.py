@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from ..errors import ParameterError
+
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -32,11 +34,12 @@ def grid_index(n_points: int, grid_shape: tuple[int, int], valid: NDArray[np.boo
     rows, cols = grid_shape
     if valid is None:
         if n_points != rows * cols:
-            raise ValueError(f"{n_points} points do not fill a {rows}x{cols} grid and no valid mask given")
+            raise ParameterError(
+                f"{n_points} points do not fill a {rows}x{cols} grid and no valid mask given")
         return np.arange(n_points, dtype=np.int64).reshape(rows, cols)
     valid = np.asarray(valid, dtype=bool).reshape(-1)
     if valid.size != rows * cols or int(valid.sum()) != n_points:
-        raise ValueError(
+        raise ParameterError(
             f"valid mask ({valid.size} cells, {int(valid.sum())} set) does not match "
             f"grid {rows}x{cols} and {n_points} points"
         )
