@@ -84,6 +84,7 @@ def test_data_driven_association_runs_converge(small, association):
     m, path = small
     r = run_chunk(ChunkTask("ekf", [0], 1, CONFIG, m, path, association=association))
     assert r.pairings[0] > 50
+    assert r.created[0] <= len(m.landmarks) + 1  # (almost) no duplicate landmarks
     assert r.wrong_pairings[0] <= 0.02 * r.pairings[0]
     assert np.mean(r.position_error) < 3.0
     assert r.map_error[0] < 3.0

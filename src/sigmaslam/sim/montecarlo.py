@@ -96,7 +96,8 @@ class ChunkResult:
             inflated by other jobs on the machine); ``steps``: control steps N.
         repairs: covariance repairs (PD guard) in the chunk.
         pairings / wrong_pairings: for data-driven association, pairings made and how many paired
-            a measurement with a landmark initialized from another true landmark.
+            a measurement with a landmark initialized from another true landmark; ``created``: the
+            landmarks put into the state per run (more than the true landmarks seen = duplicates).
     """
 
     filter: str
@@ -114,6 +115,7 @@ class ChunkResult:
     pairings: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     wrong_pairings: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     cpu_seconds: float = float("nan")
+    created: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Arrays for ``np.savez`` (no pickled objects)."""
@@ -124,7 +126,7 @@ class ChunkResult:
             "seconds": np.array(self.seconds), "steps": np.array(self.steps),
             "cpu_seconds": np.array(self.cpu_seconds),
             "repairs": np.array(self.repairs), "pairings": self.pairings,
-            "wrong_pairings": self.wrong_pairings,
+            "wrong_pairings": self.wrong_pairings, "created": self.created,
         }
 
     @classmethod
@@ -135,7 +137,7 @@ class ChunkResult:
             heading_error=a["heading_error"], nees=a["nees"], path=a["path"], landmarks=a["landmarks"],
             landmark_cov=a["landmark_cov"], map_error=a["map_error"], seconds=float(a["seconds"]),
             steps=int(a["steps"]), repairs=int(a["repairs"]), pairings=a["pairings"],
-            wrong_pairings=a["wrong_pairings"], cpu_seconds=float(a["cpu_seconds"]),
+            wrong_pairings=a["wrong_pairings"], cpu_seconds=float(a["cpu_seconds"]), created=a["created"],
         )
 
 
@@ -285,7 +287,8 @@ def _run_single(task: ChunkTask, run: int, engine: SlamEngine) -> dict:
     for lid in sorted(owner):
         first.setdefault(owner[lid], lid)
     means, covs = _landmark_estimates(state, list(first.values()), n_true, owner)
-    return {"est": est, "Pvv": Pvv, "means": means[0], "covs": covs[0], "pairings": pairings, "wrong": wrong}
+    return {"est": est, "Pvv": Pvv, "means": means[0], "covs": covs[0], "pairings": pairings, "wrong": wrong,
+            "created": next_id}
 
 
 def run_chunk(task: ChunkTask) -> ChunkResult:
@@ -316,6 +319,7 @@ def _run_data_driven(task: ChunkTask) -> ChunkResult:
         time.perf_counter() - t0, task.path.n_steps, health.repairs,
         np.array([o["pairings"] for o in outs], dtype=np.int64),
         np.array([o["wrong"] for o in outs], dtype=np.int64),
+        created=np.array([o["created"] for o in outs], dtype=np.int64),
     )
 
 
@@ -338,7 +342,7 @@ def merge_chunks(chunks: Sequence[ChunkResult]) -> dict[str, ChunkResult]:
             name, cat("runs"), cat("position_error"), cat("heading_error"), cat("nees"), cat("path"),
             cat("landmarks"), cat("landmark_cov"), cat("map_error"), float(sum(c.seconds for c in parts)),
             parts[0].steps, int(sum(c.repairs for c in parts)), cat("pairings"), cat("wrong_pairings"),
-            float(sum(c.cpu_seconds for c in parts)),
+            float(sum(c.cpu_seconds for c in parts)), cat("created"),
         )
     return merged
 
@@ -395,7 +399,11 @@ def summarize(results: dict[str, ChunkResult], confidence: float = 0.95) -> dict
             "covariance_repairs": r.repairs,
         }
         if r.pairings.size:
-            entry["association"] = {"pairings": int(r.pairings.sum()), "wrong": int(r.wrong_pairings.sum())}
+            entry["association"] = {
+                "pairings": int(r.pairings.sum()), "wrong": int(r.wrong_pairings.sum()),
+                "landmarks_created_mean": float(r.created.mean()),
+                "true_landmarks_seen": int(np.isfinite(r.landmarks[0, :, 0]).sum()),
+            }
         out["filters"][name] = entry
     ref = "rspkf" if "rspkf" in filters else filters[0]
     for other in filters:
