@@ -9,15 +9,16 @@ The steps of :meth:`PlaneExtractor.extract` (each a function below, all vectoriz
    the range noise σ_r(r) is :attr:`PlaneParams.range_noise` or estimated from the local rms;
 3. **region growing** as connected components of the graph whose edges join neighbouring planar
    points with nearly parallel normals that lie on each other's local plane;
-4. **splitting**: a segment whose plane fit is too thick (smoothly bent ground, two planes joined
-   through a shallow edge) is cut into planes by a deterministic hypothesise-and-verify search over
-   its own local planes (RANSAC-like, refined by least squares, kept connected);
+4. **splitting**: a segment that is not one plane — too thick, or bent (a quadratic explains its
+   residuals: ground patches meeting at a slope change, two planes joined through a shallow
+   edge) — is cut into planes by a deterministic hypothesise-and-verify search over its own local
+   planes (RANSAC-like, refined by least squares, kept connected);
 5. **growing**: unassigned points next to a segment and on its plane join it;
 6. **merging** of segments of the same plane that touch (a wall cut by an occluder or a scan seam);
-7. **fitting and rejection**: least-squares plane per segment (:mod:`sigmaslam.features.fit`)
-   after trimming the points off that plane,
-   rejecting small, thick, curved (a quadratic explains the residuals) or thin-and-elongated
-   segments (poles, trunks, tree crowns, scan-line streaks);
+7. **trimming, fitting and rejection**: points off their segment's plane are dropped, each
+   segment gets its least-squares plane (:mod:`sigmaslam.features.fit`), and small, thick, curved
+   or thin-and-elongated segments (tree crowns, car cabins, poles, trunks, scan-line streaks) are
+   rejected;
 8. **features**: normal oriented toward the sensor (d > 0), centroid, scatter, convex hull on the
    plane, rms and the ``(n, d)`` covariance (DESIGN.md §4) as :class:`PlaneFeature`.
 
