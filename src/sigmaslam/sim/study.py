@@ -189,7 +189,7 @@ def _run_dask(todo: Sequence[ChunkTask], address: str, workers: int, finished) -
     cluster = None
     if address == "local":
         cluster = distributed.LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address=None)
+                                           host="127.0.0.1", dashboard_address="127.0.0.1:0")
         client = distributed.Client(cluster)
     else:
         try:
