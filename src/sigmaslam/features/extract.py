@@ -118,7 +118,8 @@ class PlaneParams:
         min_width: smallest in-plane width kept, ``sqrt(12 λ1 / N)`` (m): rejects poles and streaks.
         max_bending: largest share of a segment's residual variance that a quadratic surface in
             plane coordinates may explain: more means a curved surface (a tree crown, a car's
-            cabin), rejected.
+            cabin), rejected or split ...
+        max_bending_amplitude: ... when the quadratic's part also exceeds this many σ_⊥ (rms).
     """
 
     window: int = 5
@@ -131,7 +132,7 @@ class PlaneParams:
     noise_bands: int = 8
     min_noise: float = 0.005
     local_rms_factor: float = 2.0
-    min_local_spread: float = 0.02
+    min_local_spread: float = 0.002
     edge_angle: float = 12.0
     edge_distance_factor: float = 3.0
     max_rms_factor: float = 1.6
@@ -145,6 +146,7 @@ class PlaneParams:
     min_area: float = 1.0
     min_width: float = 0.3
     max_bending: float = 0.3
+    max_bending_amplitude: float = 0.7
 
     def __post_init__(self) -> None:
         if self.window < 3 or self.window % 2 == 0:
@@ -224,10 +226,16 @@ def narrow_at_edges(
 
 
 def planar_points(local: LocalPlanes, sigma: Array, params: PlaneParams) -> NDArray[np.bool_]:
-    """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ_⊥, ``sigma``) and not a line."""
+    """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ_⊥, ``sigma``) and not a line.
+
+    Not a line: ``λ1/λ2 ≥ min_local_spread`` and the normal is fixed to within twice
+    ``max_normal_error`` (``σ_⊥ / sqrt(λ1)``), which lets elongated windows on walls seen at a
+    grazing angle count while the points of a single scan line do not.
+    """
     w = local.eigenvalues
     spread = w[:, 1] >= params.min_local_spread * np.maximum(w[:, 2], 1e-300)
-    return (local.count >= 4) & (local.rms <= params.local_rms_factor * sigma) & spread
+    fixed = sigma <= np.tan(np.radians(2.0 * params.max_normal_error)) * np.sqrt(w[:, 1])
+    return (local.count >= 4) & (local.rms <= params.local_rms_factor * sigma) & spread & fixed
 
 
 # --- step 3: region growing -----------------------------------------------------------------------
@@ -329,8 +337,7 @@ def split_thick_segments(
 ) -> IntArray:
     """Relabel so that every segment is one plane: thin (rms ≤ ``max_rms_factor · σ_⊥``) and flat.
 
-    Flat: a quadratic explains at most ``max_bending`` of the residual variance
-    (:func:`bending`); a region bent along a shallow edge fails this before it gets thick.
+    Flat: not :func:`is_bent`; a region bent along a shallow edge fails this before it gets thick.
     """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
@@ -338,9 +345,10 @@ def split_thick_segments(
     fits = fit_planes_labelled(points, labels, n_labels)
     order = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
-    thick = fits.rms > params.max_rms_factor * noise.of_segments(labels, fits.normal)
+    seg_sigma = noise.of_segments(labels, fits.normal)
+    thick = fits.rms > params.max_rms_factor * seg_sigma
     for m in np.flatnonzero(~thick):
-        thick[m] = bending(points[order[starts[m]:starts[m + 1]]], fits, m) > params.max_bending
+        thick[m] = is_bent(points[order[starts[m]:starts[m + 1]]], fits, m, seg_sigma[m], params)
     if not np.any(thick):
         return labels
     out = labels.copy()
@@ -431,9 +439,10 @@ def merge_coplanar_segments(
         if len(test) > MAX_TEST_POINTS:  # an even subsample judges the union's fit well enough
             test = union[np.linspace(0, len(union) - 1, MAX_TEST_POINTS).astype(np.int64)]
         f = fit_plane(points[test])
-        if f.rms[0] > params.max_rms_factor * noise.of_points(test, f.normal[0]):
+        union_sigma = noise.of_points(test, f.normal[0])
+        if f.rms[0] > params.max_rms_factor * union_sigma:
             continue
-        if bending(points[test], f, 0) > params.max_bending:
+        if is_bent(points[test], f, 0, union_sigma, params):
             continue
         parent[rb] = ra
         groups[ra] = union
@@ -516,6 +525,19 @@ def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
     return c + v[:, :1] * e1 + v[:, 1:] * e2, float(hull.volume)
 
 
+def is_bent(points: Array, fit: PlaneFit, m: int, sigma: float, params: PlaneParams) -> bool:
+    """A curved segment: a quadratic explains more than ``max_bending`` of its residual variance
+    and the explained part is larger than ``max_bending_amplitude · σ_⊥`` (rms).
+
+    The amplitude condition spares real walls whose few-millimetre bow (scanner calibration) is
+    a large share of an already small residual.
+    """
+    share = bending(points, fit, m)
+    if share <= params.max_bending:
+        return False
+    return bool(np.sqrt(share) * fit.rms[m] > params.max_bending_amplitude * sigma)
+
+
 def bending(points: Array, fit: PlaneFit, m: int) -> float:
     """Share of the residual variance of plane ``m`` that a quadratic surface explains.
 
@@ -556,9 +578,10 @@ def segment_features(
     fits = orient_toward_origin(fit_planes_labelled(points, labels, n_labels))
     n = np.maximum(fits.n_points, 1)
     width = np.sqrt(12.0 * fits.eigenvalues[:, 1] / n)
+    seg_sigma = noise.of_segments(labels, fits.normal)
     ok = (
         (fits.n_points >= params.min_points)
-        & (fits.rms <= params.max_rms_factor * noise.of_segments(labels, fits.normal))
+        & (fits.rms <= params.max_rms_factor * seg_sigma)
         & (width >= params.min_width)
     )
     order = np.argsort(labels, kind="stable")
@@ -572,7 +595,7 @@ def segment_features(
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
         hull, area = plane_hull(points[idx], fits, m)
-        if area < params.min_area or bending(points[idx], fits, m) > params.max_bending:
+        if area < params.min_area or is_bent(points[idx], fits, m, seg_sigma[m], params):
             continue
         features.append(PlaneFeature(
             normal=fits.normal[m].copy(), d=float(fits.d[m]), covariance=cov[m],
