@@ -39,9 +39,10 @@ def test_campus_folder_planes_match_world_json(tmp_path):
         true = {p["id"]: (n_l[k], d_l[k]) for k, p in enumerate(world["planes"])}
         total = total + _score(extractor.extract(scan), labels, true, groups)
     assert total.visible >= 12
-    assert total.recall >= 0.8
+    assert total.recall >= 0.9
     assert total.precision >= 0.9
-    assert np.median(total.angle_errors) < 0.5 and max(total.angle_errors) < 3.0
+    assert total.on_clutter == 0
+    assert np.median(total.angle_errors) < 0.2 and max(total.angle_errors) < 1.0
     assert np.median(total.distance_errors) < 0.02
 
 
@@ -56,9 +57,9 @@ def test_campus_loop_recall_precision_and_clutter(loop_scans):
     for s in loop_scans:
         total = total + _score(extract_planes(s.points, s.grid_shape, s.valid), s.labels,
                                s.true_planes, s.groups)
-    assert total.recall >= 0.8
+    assert total.recall >= 0.9
     assert total.precision >= 0.9
-    assert total.on_clutter <= len(loop_scans)  # at most one planar patch on clutter per scan
+    assert total.on_clutter <= len(loop_scans) // 2  # car bodies are genuinely planar: rarely kept
     assert total.fragments <= 2 * len(loop_scans)
     assert np.median(total.angle_errors) < 0.5 and np.median(total.distance_errors) < 0.02
 
