@@ -28,7 +28,7 @@ from ..errors import ParameterError
 from ..gaussian import make_rule
 from ..geometry import pose_to_state
 from ..slam.engine import SlamEngine
-from ..slam.plane_association import Association, AssociationSettings, associate_planes
+from ..slam.plane_association import Association, AssociationSettings, associate_planes, plausible
 from ..slam.plane_map import PlaneMap
 from ..slam.planes import (
     PlaneAugmentation,
@@ -63,12 +63,12 @@ class NoiseSettings:
             anchored at the first ``.pose``.
     """
 
-    odometry_sigma: tuple[float, ...] = (0.03, 0.03, 0.01, 0.004, 0.004, 0.006)
-    odometry_scale: tuple[float, ...] = (0.02, 0.02, 0.0, 0.0, 0.0, 0.003)
+    odometry_sigma: tuple[float, ...] = (0.025, 0.0067, 0.0067, 0.0021, 0.0026, 0.0046)
+    odometry_scale: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     measurement_inflation: float = 3.0
     normal_floor: float = float(np.deg2rad(0.5))
-    level_normal_floor: float = float(np.deg2rad(0.5))
-    distance_floor: float = 0.02
+    level_normal_floor: float = float(np.deg2rad(3.0))
+    distance_floor: float = 0.04
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
 
     @classmethod
@@ -100,7 +100,8 @@ class SlamSettings:
         seed: seed of the stochastic rule's generator.
         n_max, n_min, eps: the stochastic rule's iterations: exactly ``n_max`` (10, as in the paper)
             unless ``n_min`` and ``eps`` (the authors' adaptive stopping, 5 and 5e-3) are given.
-        sequential: update one landmark at a time (re-linearizing in between) instead of stacked.
+        sequential: update one landmark at a time (re-linearizing in between) instead of one
+            stacked update per scan (the default: as accurate on the campus, and faster).
         sensor_range: landmarks whose extent is farther than this (m) are not association
             candidates.
         min_points: measured planes with fewer points are ignored.
@@ -113,7 +114,7 @@ class SlamSettings:
     n_max: int = 10
     n_min: int | None = None
     eps: float | None = None
-    sequential: bool = True
+    sequential: bool = False
     sensor_range: float = 40.0
     min_points: int = 0
     noise: NoiseSettings = field(default_factory=NoiseSettings)
@@ -229,6 +230,13 @@ class PlanarSlam:
     def associate(self, planes: list, z: Array, R: Array) -> Association:
         """χ² gate on the predicted plane observations, extent test, one measurement per landmark."""
         ids = self.candidates() if len(planes) else []
+        if ids:
+            nv = self.state.vehicle_size
+            lm = np.array([self.state.x[self.state.landmark_slice(lid)] for lid in ids])
+            mean_z = self.observation(self.state.x[:nv], lm)
+            a = self.settings.association
+            keep = plausible(z, mean_z, a.max_normal_angle, a.prefilter_distance)
+            ids = [lid for lid, k in zip(ids, keep) if k]
         if ids:
             zhat, C = self.engine.predict_observations(self.state, ids)
             lm = np.array([self.state.x[self.state.landmark_slice(lid)] for lid in ids])

@@ -12,10 +12,13 @@ Three tests, in order, for every pair (measured plane i, landmark j):
    landmark's scatter ellipse (semi-axes ``√(3λ)``, the half-length of a uniform segment of
    variance λ, grown by ``extent_margin``) or the two convex hulls are closer than
    ``extent_margin``. Two walls on the same infinite plane but far apart fail this test.
-3. **One measurement per landmark per scan**: the Hungarian assignment on the Mahalanobis cost
-   ``d²`` among the pairs that passed both tests. A measurement that passed both tests only for
-   landmarks already taken by a better measurement is another piece of the same plane: its extent
-   is merged, but it does not update the filter twice. Every other measurement is a new landmark.
+3. **One measurement per landmark per scan**: the Hungarian assignment on the negative
+   log-likelihood ``d² + ln det S`` among the pairs that passed both tests (``d²`` alone would
+   prefer the least certain landmark). A measurement that passed both tests only for landmarks
+   already taken by a better measurement is another piece of the same plane: its extent is merged,
+   but it does not update the filter twice.
+4. **New landmark or discard.** An unmatched measurement inside the wider new-landmark gate of a
+   landmark whose extent it overlaps is ambiguous and discarded; every other one is a new landmark.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from .plane_map import PlaneMap, convex_polygon, polygon_distance
+from .plane_map import PlaneMap, polygon_distance
 from .planes import tangent_basis, transfer_extent
 
 Array = NDArray[np.float64]
@@ -39,18 +42,32 @@ class AssociationSettings:
 
     Attributes:
         gate_probability: probability mass inside the χ²(3) innovation gate.
+        new_landmark_probability: the wider gate: a plane that matches nothing but lies inside
+            it (and overlaps the landmark's extent) is discarded as ambiguous rather than mapped
+            twice.
         extent_margin: metres by which the scatter ellipse is grown and within which two hulls
             count as touching (covers doorways, occlusion gaps and drift of the extents).
         max_normal_angle: degrees; measured and predicted normals further apart never match.
+        prefilter_distance: metres; landmarks whose predicted d differs more from every measured
+            one (or whose normal is further than ``max_normal_angle``) are not candidates, which
+            keeps the linearized joint prediction small.
     """
 
     gate_probability: float = 0.999
+    new_landmark_probability: float = 1.0 - 1e-6
     extent_margin: float = 1.0
     max_normal_angle: float = 45.0
+    prefilter_distance: float = 3.0
 
     @property
     def gate(self) -> float:
+        """d² threshold of the association gate (χ²(3) quantile)."""
         return float(chi2.ppf(self.gate_probability, 3))
+
+    @property
+    def new_landmark_gate(self) -> float:
+        """d² below which an unmatched plane is discarded instead of starting a new landmark."""
+        return float(chi2.ppf(self.new_landmark_probability, 3))
 
 
 @dataclass
@@ -58,7 +75,7 @@ class Decision:
     """What happened to one measured plane (one line of the association log)."""
 
     measurement: int
-    kind: str  # "match" | "extent" (merged extent only) | "new"
+    kind: str  # "match" | "extent" (merged extent only) | "discard" | "new"
     landmark: int | None
     mahalanobis2: float | None
     candidates_gated: int
@@ -85,12 +102,14 @@ class Association:
     matches: list[tuple[int, int]] = field(default_factory=list)
     extent_only: list[tuple[int, int]] = field(default_factory=list)
     new: list[int] = field(default_factory=list)
+    ambiguous: list[int] = field(default_factory=list)
     decisions: list[Decision] = field(default_factory=list)
 
 
 def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array,
-                           max_normal_angle: float = 45.0) -> Array:
-    """Squared Mahalanobis distances ``d²[i, j]`` of measured planes to predicted ones (3 dof).
+                           max_normal_angle: float = 45.0) -> tuple[Array, Array]:
+    """Squared Mahalanobis distances ``d²[i, j]`` of measured planes to predicted ones (3 dof), and
+    ``ln det S₃[i, j]`` of the innovation covariances in the same minimal coordinates.
 
     Pairs whose measured and predicted normals differ by more than ``max_normal_angle`` degrees
     get ``d² = ∞`` (the minimal coordinates are only valid near the predicted normal, and two faces
@@ -103,7 +122,7 @@ def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array,
     """
     M, L = len(z), len(zhat)
     if M == 0 or L == 0:
-        return np.zeros((M, L))
+        return np.zeros((M, L)), np.zeros((M, L))
     blocks = C.reshape(L, 4, L, 4)[np.arange(L), :, np.arange(L), :]  # (L, 4, 4)
     B = np.zeros((M, 4, 3))
     B[:, :3, :2] = tangent_basis(z[:, :3])
@@ -116,7 +135,19 @@ def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array,
     d2 = np.einsum("mli,mli->ml", nu3, sol)
     # the tangent projection is blind to a flipped normal (ν purely radial): such pairs never match
     facing = np.einsum("mi,li->ml", z[:, :3], zhat[:, :3]) > np.cos(np.deg2rad(max_normal_angle))
-    return np.where(facing, d2, np.inf)
+    return np.where(facing, d2, np.inf), np.linalg.slogdet(S3)[1]
+
+
+def plausible(z: Array, zhat: Array, max_normal_angle: float, max_distance: float) -> Array:
+    """Cheap pre-selection before the χ² gate: ``mask[j]`` is True when some measured plane has a
+    normal within ``max_normal_angle`` degrees of landmark j's predicted normal and a distance d
+    within ``max_distance`` metres of its predicted one (predicted from the means only)."""
+    if len(z) == 0 or len(zhat) == 0:
+        return np.zeros(len(zhat), dtype=bool)
+    close_n = z[:, :3] @ zhat[:, :3].T
+    close = (close_n > np.cos(np.deg2rad(max_normal_angle))) & (
+        np.abs(z[:, 3:4] - zhat[None, :, 3]) < max_distance)
+    return np.any(close, axis=0)
 
 
 def extent_overlap(
@@ -136,8 +167,9 @@ def extent_overlap(
     ellipse = float(np.sum(((E.T @ (g - G)) / semi) ** 2))
     if ellipse <= 1.0:
         return True, ellipse, float("nan")
-    P = convex_polygon(landmark_extent.hull @ Bt)
-    Q = convex_polygon(np.asarray(hull_w) @ Bt)
+    # both hulls are convex polygons in order on (nearly) this plane: their projections stay convex
+    P = landmark_extent.hull @ Bt
+    Q = np.asarray(hull_w) @ Bt
     dist = polygon_distance(P, Q)
     return dist <= margin, ellipse, dist
 
@@ -171,25 +203,32 @@ def associate_planes(
     zhat = np.asarray(zhat, dtype=float).reshape(-1, 4)
     landmark_planes = np.asarray(landmark_planes, dtype=float).reshape(-1, 4)
     M, L = len(z), len(landmark_ids)
-    d2 = innovation_mahalanobis(z, noises, zhat, np.asarray(C, dtype=float), settings.max_normal_angle)
+    d2, logdet = innovation_mahalanobis(z, noises, zhat, np.asarray(C, dtype=float),
+                                        settings.max_normal_angle)
     gated = d2 <= settings.gate
-    feasible = np.zeros((M, L), dtype=bool)
-    for i, j in zip(*np.nonzero(gated)):
+    near = d2 <= settings.new_landmark_gate  # the wider gate: inside it, never a new landmark
+    feasible = np.zeros((M, L), dtype=bool)  # gated and extents overlap
+    nearby = np.zeros((M, L), dtype=bool)  # inside the wide gate and extents overlap
+    for i, j in zip(*np.nonzero(near)):
         feat = features[i]
         G, _, H = transfer_extent(xv, feat.centroid, feat.scatter, feat.hull)
         ext = plane_map.extents[landmark_ids[j]]
-        feasible[i, j] = extent_overlap(landmark_planes[j], ext, G, H, settings.extent_margin)[0]
+        nearby[i, j] = extent_overlap(landmark_planes[j], ext, G, H, settings.extent_margin)[0]
+    feasible = nearby & gated
 
     result = Association()
     assigned: dict[int, int] = {}
     if feasible.any():
-        cost = np.where(feasible, d2, 1e12)
+        # negative log-likelihood: d² + ln det S (d² alone would favour the least certain landmark)
+        cost = np.where(feasible, d2 + logdet, 1e12)
         rows, cols = linear_sum_assignment(cost)
         for i, j in zip(rows, cols):
             if feasible[i, j]:
                 assigned[int(i)] = int(j)
     for i in range(M):
         n_gated, n_ext = int(gated[i].sum()), int(feasible[i].sum())
+        best = float(d2[i].min()) if L else None
+        best = None if best is not None and not np.isfinite(best) else best
         if i in assigned:
             j = assigned[i]
             lid = landmark_ids[j]
@@ -202,11 +241,14 @@ def associate_planes(
             result.extent_only.append((i, lid))
             result.decisions.append(Decision(i, "extent", lid, float(d2[i, j]), n_gated, n_ext,
                                              "landmark already updated by a closer measurement"))
+        elif nearby[i].any():
+            j = int(np.argmin(np.where(nearby[i], d2[i], np.inf)))
+            result.ambiguous.append(i)
+            result.decisions.append(Decision(i, "discard", landmark_ids[j], float(d2[i, j]), n_gated, n_ext,
+                                             "between the gate and the new-landmark gate"))
         else:
-            best = float(d2[i].min()) if L else None
             reason = ("no landmark in view" if L == 0 else
                       "outside the chi2 gate" if n_gated == 0 else "gated but extents apart")
-            best = None if best is not None and not np.isfinite(best) else best
             result.new.append(i)
             result.decisions.append(Decision(i, "new", None, best, n_gated, n_ext, reason))
     return result

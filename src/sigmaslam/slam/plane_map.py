@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import ConvexHull, QhullError
 
 from .planes import tangent_basis, transfer_extent
 
@@ -74,15 +73,27 @@ def lift_to_plane(uv: ArrayLike, plane: ArrayLike) -> Array:
 
 
 def convex_polygon(uv: ArrayLike) -> Array:
-    """Convex hull of 2D points, counter-clockwise (degenerate inputs are returned as they are)."""
+    """Convex hull of 2D points, counter-clockwise (Andrew's monotone chain; fewer than three
+    distinct points are returned as they are)."""
     uv = np.asarray(uv, dtype=float).reshape(-1, 2)
     if len(uv) < 3:
         return uv
-    try:
-        hull = ConvexHull(uv)
-    except QhullError:
-        return uv
-    return uv[hull.vertices]
+    pts = uv[np.lexsort((uv[:, 1], uv[:, 0]))].tolist()
+
+    def half(points: list) -> list:
+        chain: list = []
+        for p in points:
+            while len(chain) >= 2:
+                (ax, ay), (bx, by) = chain[-2], chain[-1]
+                if (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax) > 1e-12:
+                    break
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower, upper = half(pts), half(pts[::-1])
+    hull = lower[:-1] + upper[:-1]
+    return np.array(hull) if len(hull) >= 3 else uv
 
 
 def _segment_distances(points: Array, poly: Array) -> Array:
