@@ -199,7 +199,9 @@ def _run_dask(todo: Sequence[ChunkTask], address: str, workers: int, finished) -
     try:
         futures = {client.submit(run_chunk, t, pure=False, key=f"sigmaslam-{t.key}"): t for t in todo}
         for fut in distributed.as_completed(futures):
-            finished(futures[fut], fut.result())
+            result = fut.result()
+            fut.release()  # else a worker lost later makes the cluster recompute this finished chunk
+            finished(futures[fut], result)
     finally:
         client.close()
         if cluster is not None:
