@@ -192,25 +192,16 @@ def _slam2d_run(rule_name: str, steps: int, seed: int,
     return tally, engine.health
 
 
-EKF_INDEFINITE_S = (
-    "filter.update: the EKF's P_zz = J P Jᵀ inherits round-off negativity of P (λmin/λmax ~ -1e-11, "
-    "accepted by linalg.is_psd); with an R of condition 1e12, S = P_zz + R is indefinite and "
-    "np.linalg.cholesky(S) raises LinAlgError (see test_ekf_update_indefinite_innovation_covariance)")
-
-
-@pytest.mark.parametrize("rule_name", [
-    pytest.param("ekf", marks=pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError,
-                                                 reason=EKF_INDEFINITE_S)),
-    "ukf", "ckf", "rspkf"])
+@pytest.mark.parametrize("rule_name", ["ekf", "ukf", "ckf", "rspkf"])
 def test_stress_slam2d_angles_at_pi(rule_name):
     tally, health = _slam2d_run(rule_name, steps=600, seed=11)
     _report(f"slam2d/{rule_name}", tally, health)
     assert tally.steps >= 1200
 
 
-@pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError, reason=EKF_INDEFINITE_S)
 def test_ekf_update_indefinite_innovation_covariance():
-    """Minimal reproducer: a prior that is PSD up to round-off and an SPD, ill-conditioned R."""
+    """A prior that is PSD only up to round-off and an SPD, ill-conditioned R: S = P_zz + R is then
+    slightly indefinite; the update lifts it to a relative floor, counts the repair, and stays finite."""
     from sigmaslam.gaussian import Linearization
     from sigmaslam.linalg import is_psd
 
@@ -220,8 +211,10 @@ def test_ekf_update_indefinite_innovation_covariance():
     R = V @ np.diag([1e-14, 1e-2]) @ V.T  # SPD, condition number 1e12
     assert is_psd(P)
     x = np.zeros(2)
-    update(Linearization(), x, P, lambda X: X, np.zeros(2), R)
+    health = CovarianceHealth()
+    update(Linearization(), x, P, lambda X: X, np.zeros(2), R, health=health)
     assert np.isfinite(P).all()
+    assert health.repairs == 1 and health.by_operation == {"innovation": 1}
 
 
 @pytest.mark.slow

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from .errors import ParameterError
 from .gaussian.base import MomentRule, Residual, TransformResult
-from .linalg import block_diag, project_psd, solve_psd, symmetrize
+from .linalg import block_diag, clip_eigenvalues, project_psd, solve_psd, symmetrize
 
 Array = NDArray[np.float64]
 
@@ -206,7 +206,7 @@ def update(
     *,
     indices=None,
     residual: Residual | None = None,
-    joseph: bool = False,
+    joseph: bool | str = "auto",
     health: CovarianceHealth | None = None,
 ) -> UpdateRecord:
     """Measurement update (eqs 11-13, 18, 24-25), in place.
@@ -214,8 +214,12 @@ def update(
     ``ẑ = E[h(x_s)]``, ``S = P_zz + R``, ``P_xz`` from the rule (on ``s``) carried to the whole state
     by regression, ``K = P_xz S⁻¹`` through a Cholesky solve, ``x⁺ = x⁻ + K ν`` and
     ``P⁺ = P⁻ − K S Kᵀ``, symmetrized. With ``joseph=True`` the covariance is
-    ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` with the statistically linearized ``H = P_zs P_ss⁻¹``, which
-    stays PSD under round-off.
+    ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` with the statistically linearized ``H = P_zs P_ss⁻¹``, computed
+    as a congruence in two O(n²k) products (``A P`` then ``(A P) Aᵀ``), which stays PSD under
+    round-off where the standard form can lose it. ``joseph="auto"`` (default) uses it when ``S`` is
+    ill-conditioned (condition number above 1e8, read off its Cholesky factor). For sigma-point rules
+    the Joseph covariance is at least the standard one (it uses ``H P Hᵀ ≤ P_zz``): a conservative
+    fallback.
 
     Args:
         h: observation model on sub-state points ``(N, n_s) -> (N, k)``.
@@ -237,13 +241,10 @@ def update(
     Rb = _broadcast_cov(R, k, lead, "measurement noise R")
 
     guard = _needs_guard(rule, xs.shape[-1])
-    if guard or joseph or s is not None:
-        gain = solve_psd(Pss, Psz)  # P_ss⁻¹ P_sz: H_sᵀ of the statistical linearization
+    gain = solve_psd(Pss, Psz) if (guard or s is not None) else None  # P_ss⁻¹ P_sz = H_sᵀ
     S = Pzz + Rb
-    if guard or joseph:
-        explained = np.swapaxes(Psz, -1, -2) @ gain  # H P Hᵀ on the sub-state
     if guard:
-        _, delta = _guard(S - explained, "update", health)
+        _, delta = _guard(S - np.swapaxes(Psz, -1, -2) @ gain, "update", health)
         S = S + delta
     S = symmetrize(S)
     if s is None:
@@ -252,18 +253,30 @@ def update(
         Pxz = P[..., :, s] @ gain
         Pxz[..., s, :] = Psz
     nu = residual(z, zhat) if residual is not None else z - zhat
-    L = np.linalg.cholesky(S)
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        # A prior that is PSD only up to round-off plus an ill-conditioned R can leave S slightly
+        # indefinite (for any rule): lift its eigenvalues to a relative floor and count the repair.
+        scale = np.max(np.abs(np.diagonal(S, axis1=-2, axis2=-1)), axis=-1)
+        S = clip_eigenvalues(S, 1e-12 * np.maximum(scale, 1e-300))
+        if health is not None:
+            health.record("innovation", 0, int(np.prod(lead)) if lead else 1)
+        L = np.linalg.cholesky(S)
     # K = P_xz S⁻¹ = W L⁻¹ with W = P_xz L⁻ᵀ; then K S Kᵀ = W Wᵀ.
     W = np.swapaxes(np.linalg.solve(L, np.swapaxes(Pxz, -1, -2)), -1, -2)  # (…, n, k)
     white = np.linalg.solve(L, nu[..., None])[..., 0]  # L⁻¹ ν
-    dx = (W @ white[..., None])[..., 0]
-    x += dx
+    x += (W @ white[..., None])[..., 0]
+    if joseph == "auto":
+        diag = np.diagonal(L, axis1=-2, axis2=-1)
+        joseph = bool(np.any((diag.max(axis=-1) / diag.min(axis=-1)) ** 2 > 1e8))
     if joseph:
         K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), np.swapaxes(W, -1, -2)), -1, -2)
-        HPHt = explained
-        KPxz = K @ np.swapaxes(Pxz, -1, -2)
-        P -= KPxz + np.swapaxes(KPxz, -1, -2)
-        P += K @ (HPHt + Rb) @ np.swapaxes(K, -1, -2)
+        if gain is None:
+            gain = solve_psd(Pss, Psz)
+        AP = P - K @ np.swapaxes(Pxz, -1, -2)  # (I − K H) P, since P Hᵀ = P_xz
+        APHt = (AP if s is None else AP[..., :, s]) @ gain  # (I − K H) P Hᵀ
+        P[...] = AP - APHt @ np.swapaxes(K, -1, -2) + K @ Rb @ np.swapaxes(K, -1, -2)
     else:
         P -= W @ np.swapaxes(W, -1, -2)
     P[...] = symmetrize(P)

@@ -70,6 +70,13 @@ def is_psd(M: Array, rtol: float = 1e-10) -> bool:
         return False
 
 
+def clip_eigenvalues(M: Array, floor: Array | float) -> Array:
+    """``V · max(Λ, floor) · Vᵀ`` of symmetric ``M``: every eigenvalue lifted to at least ``floor``."""
+    lam, V = np.linalg.eigh(symmetrize(M))
+    lam = np.maximum(lam, np.asarray(floor, dtype=float)[..., None])
+    return (V * lam[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
 def project_psd(M: Array, floor: float = 0.0) -> tuple[Array, NDArray[np.bool_]]:
     """Nearest symmetric matrix with eigenvalues ``≥ floor`` and a mask of which members changed.
 

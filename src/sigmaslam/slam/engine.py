@@ -81,7 +81,8 @@ class SlamEngine:
         mode: ``"partial"`` (O(n²) per update) or ``"full"`` (the paper's literal full-state form).
         sequential: update the observations of one step one after another (default) or in one
             stacked update.
-        joseph: use the Joseph form of the covariance update.
+        joseph: use the Joseph form of the covariance update (``"auto"``: when the innovation
+            covariance is ill-conditioned; see :func:`sigmaslam.filter.update`).
         health: counter of covariance repairs (one is created when omitted).
     """
 
@@ -93,7 +94,7 @@ class SlamEngine:
         augmentation,
         mode: str = "partial",
         sequential: bool = True,
-        joseph: bool = False,
+        joseph: bool | str = "auto",
         health: CovarianceHealth | None = None,
     ):
         if mode not in MODES:
