@@ -51,7 +51,7 @@ def _sim_options(f):
               help="Worker processes (default: the number of cores).")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS|local",
               help="Run the chunks on a dask.distributed scheduler ('local' starts one on loopback).")
-@click.option("--chunk-size", type=click.IntRange(min=1), default=25, show_default=True,
+@click.option("--chunk-size", type=click.IntRange(min=1), default=50, show_default=True,
               help="Runs per batched chunk with known association (rspkf results depend on it, not on "
                    "--workers); data-driven association runs one run per task.")
 @click.option("--loops", type=click.IntRange(min=1), default=None, help="Times the route is driven.")

@@ -53,7 +53,7 @@ class StudySettings:
     sim_map: SimMap
     mode: str = "partial"
     association: str = "known"
-    chunk_size: int = 25
+    chunk_size: int = 50
 
     def __post_init__(self) -> None:
         self.filters = [f.lower() for f in self.filters]
