@@ -165,7 +165,7 @@ def planar_reference(
     info = _read_json(run_dir / "run.json")
     settings = info.get("settings", {})
     try:
-        states = np.load(run_dir / "states.npz")
+        states = np.load(run_dir / "states.npz", allow_pickle=False)
         scans, x_vehicle, stamps = states["scans"], states["x_vehicle"], states["timestamps"]
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(run_dir / "states.npz", f"cannot read the run's states ({exc})") from None
