@@ -176,12 +176,26 @@ def run_study(
         for t in todo:
             finished(t, run_chunk(t))
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
-            futures = {pool.submit(run_chunk, t): t for t in todo}
-            for fut in as_completed(futures):
-                finished(futures[fut], fut.result())
+        _run_pool(todo, min(workers, len(todo)), finished)
     merged = merge_chunks(results)
     return path, {f: merged[f] for f in settings.filters}
+
+
+def _run_pool(todo: Sequence[ChunkTask], workers: int, finished) -> None:
+    """Chunks on a local process pool. On an interruption or error the queued chunks are cancelled
+    and the workers stopped at once (finished chunks are already checkpointed)."""
+    pool = ProcessPoolExecutor(max_workers=workers)
+    try:
+        futures = {pool.submit(run_chunk, t): t for t in todo}
+        for fut in as_completed(futures):
+            finished(futures[fut], fut.result())
+    except BaseException:
+        processes = list(getattr(pool, "_processes", {}).values())  # not public: stop running chunks
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        raise
+    pool.shutdown()
 
 
 def _run_dask(todo: Sequence[ChunkTask], address: str, workers: int, finished) -> None:
