@@ -193,10 +193,11 @@ def _landmark_estimates(state: SlamState, ids: Sequence, n_true: int, owner: dic
 
 
 def _map_error(means: Array, true_landmarks: Array) -> Array:
+    """Mean ‖x̂_m − x_m‖ over the mapped landmarks of each run (NaN if none was mapped)."""
     d = np.linalg.norm(means - true_landmarks[None], axis=-1)
-    with np.errstate(invalid="ignore"):
-        return np.where(np.isfinite(d).any(axis=1), np.nanmean(np.where(np.isfinite(d), d, np.nan), axis=1),
-                        np.nan)
+    mapped = np.isfinite(d)
+    count = mapped.sum(axis=1)
+    return np.where(count > 0, np.where(mapped, d, 0.0).sum(axis=1) / np.maximum(count, 1), np.nan)
 
 
 def _run_known(task: ChunkTask) -> ChunkResult:
@@ -217,15 +218,15 @@ def _run_known(task: ChunkTask) -> ChunkResult:
     est[:, 0], Pvv[:, 0] = state.x[:, :3], state.P[:, :3, :3]
     scans = {int(k): s for s, k in enumerate(path.observation_steps)}
     for k in range(1, N + 1):
-        state = engine.predict(state, controls[:, k - 1], Q)
+        state = engine.predict(state, controls[:, k - 1], Q)  # motion update, eqs 22-23 (eq 27)
         s = scans.get(k)
         if s is not None:
-            ids, z = measurements(path, noise, cfg, s)
-            seen = np.array([state.has(int(i)) for i in ids], dtype=bool)
-            if seen.any():
-                state, _ = engine.update(state, [int(i) for i in ids[seen]], z[:, seen], R)
-            if (~seen).any():
-                state = engine.augment(state, [int(i) for i in ids[~seen]], z[:, ~seen], R)
+            ids, z = measurements(path, noise, cfg, s)  # range-bearing, eq 28, same ids in every run
+            known_ids = np.array([state.has(int(i)) for i in ids], dtype=bool)
+            if known_ids.any():  # measurement update, eqs 24-25
+                state, _ = engine.update(state, [int(i) for i in ids[known_ids]], z[:, known_ids], R)
+            if (~known_ids).any():  # state augmentation, eq 26 (eq 29)
+                state = engine.augment(state, [int(i) for i in ids[~known_ids]], z[:, ~known_ids], R)
         est[:, k] = state.x[:, :3]
         Pvv[:, k] = state.P[:, :3, :3]
     pe, he, ne = _errors(est, Pvv, path.poses)
