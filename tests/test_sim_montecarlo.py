@@ -202,3 +202,4 @@ def test_verdict_states_the_paired_intervals_honestly():
     assert "not supported" in worse and "RSPKF is worse than UKF" in worse
     assert "no verdict" in _verdict([pair("ekf", -1, -0.5)], "rspkf")
     assert "not run" in _verdict([], "ekf")
+    assert "too few runs" in _verdict([pair("ukf", float("nan"), float("nan"))], "rspkf")

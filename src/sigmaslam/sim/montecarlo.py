@@ -428,7 +428,10 @@ def _verdict(paired: list[dict], ref: str) -> str:
             continue
         lo, hi = p["ci"]
         pct = round(100 * p["confidence"])
-        if hi < 0:
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            parts.append(f"too few runs for a confidence interval of RSPKF − {p['name_b'].upper()}")
+            beats.append(False)
+        elif hi < 0:
             parts.append(f"RSPKF beats {p['name_b'].upper()} (mean difference {p['mean']:+.3g} m, "
                          f"{pct}% CI {lo:+.3g} … {hi:+.3g})")
             beats.append(True)
