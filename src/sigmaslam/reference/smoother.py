@@ -19,11 +19,11 @@ basis jumps by 90° between iterations, so an anisotropic noise model makes the 
 (Levenberg-Marquardt then stalls). In the rotated frame the usual normals (up, horizontal) are far
 from such ties.
 
-``batch`` minimizes the sum of all
-squared whitened errors with Levenberg-Marquardt from the initial values (the filter's estimates);
-``isam2`` adds scan k's factors to an iSAM2 smoother one scan at a time (new pose initialized by
-composing the odometry with the current estimate, new planes from their first measurement, eq 32)
-and times each step; its estimate of pose k right after step k is the *online* (causal) estimate.
+``batch`` minimizes the sum of all squared whitened errors with Levenberg-Marquardt from the
+initial values (the filter's estimates); ``isam2`` adds scan k's factors to an iSAM2 smoother one
+scan at a time (new pose initialized by composing the odometry with the current estimate, new
+planes from their first measurement, eq 32) and times each step; its estimate of pose k right
+after step k is the *online* (causal) estimate.
 
 2D (:func:`solve_2d`): ``Pose2`` poses, ``Point2`` landmarks, ``BetweenFactorPose2`` increments and
 ``BearingRangeFactor2D`` range-bearing observations; the same two solvers.
