@@ -225,3 +225,50 @@ def test_2d_run_without_logged_decisions_needs_true_association(tmp_path, capsys
     assert main(["reference", str(out), "--true-association"]) == 0
     ref = json.loads((out / "metrics.json").read_text())["reference"]
     assert ref["true_association"]["batch"]["position_error"]["max"] < 0.01
+
+
+@pytest.mark.parametrize("kind", ["vw", "steer", "delta"])
+def test_2d_increments_replay_the_filters_motion_steps_exactly(kind):
+    """Without observations the filter dead-reckons: composing the reference's increments from the
+    start pose must give its poses, for held commands (sub-stepped) and for increments."""
+    from sigmaslam.datasets.log2d import Log2D
+    from sigmaslam.pipeline.slam2d import Slam2DSettings, run_slam2d
+    from sigmaslam.reference.log2d import log_problem
+    from sigmaslam.reference.smoother import _compose2
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.05, 0.35, 30))
+    u = {"vw": np.c_[rng.uniform(0.5, 2, 30), rng.uniform(-0.3, 0.3, 30)],
+         "steer": np.c_[rng.uniform(0.5, 2, 30), rng.uniform(-0.2, 0.2, 30)],
+         "delta": np.c_[rng.uniform(0, 1, 30), rng.uniform(-0.1, 0.1, 30), rng.uniform(-0.2, 0.2, 30)]}[kind]
+    truth_t = np.array([0.0, t[-1] + 0.5])
+    log = Log2D(source="mem", odometry_kind=kind, odometry_t=t, odometry_u=u,
+                observation_t=np.array([t[-1] + 0.5]), observation_z=np.array([[5.0, 0.1]]),
+                observation_id=["1"], truth_t=truth_t, truth_pose=np.array([[1.0, 2.0, 0.3], [0, 0, 0]]),
+                noise={"control": (0.1,) * u.shape[1], "observation": (0.1, 0.01), "initial": (0.01,) * 3})
+    result = run_slam2d(log, Slam2DSettings(filter="ekf", max_dt=0.1))
+    problem = log_problem(log, result.settings, result.times, result.poses)
+    x = problem.prior_pose
+    for k in range(len(result.times) - 1):  # the last time stamp has the update: compare before it
+        x = _compose2(x, problem.increments[k])
+        np.testing.assert_allclose(x[:2], result.poses[k, :2], atol=1e-9)
+        assert abs(np.angle(np.exp(1j * (x[2] - result.poses[k, 2])))) < 1e-9
+    P_last = problem.increment_covariance[-2]
+    assert np.all(np.linalg.eigvalsh(P_last) > 0)
+
+
+def test_unicycle_log_reference_beats_the_filter_and_matches_it_online(tmp_path):
+    """The shipped example log (held ODOM_VW commands): the smoother is better over the path, its
+    causal (online) estimate is the filter's to a few millimetres on average."""
+    pytest.importorskip("gtsam")
+    from importlib.resources import files
+
+    log = files("sigmaslam") / "data" / "example2d.log"
+    out = tmp_path / "ekf"
+    assert main(["slam2d", str(log), "--filter", "ekf", "--out", str(out), "--no-figures"]) == 0
+    assert main(["reference", str(out), "--incremental", "--dataset", str(log)]) == 0
+    ref = json.loads((out / "metrics.json").read_text())["reference"]
+    fe, fa = ref["filter_errors"]["position_error"], ref["filter_association"]
+    assert fa["batch"]["position_error"]["mean"] < fe["mean"]
+    assert fa["ratio_filter_to_batch"]["position_mean"] > 1.0
+    assert abs(fa["isam2"]["online"]["position_error"]["mean"] - fe["mean"]) < 0.005
