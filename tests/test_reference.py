@@ -272,3 +272,18 @@ def test_unicycle_log_reference_beats_the_filter_and_matches_it_online(tmp_path)
     assert fa["batch"]["position_error"]["mean"] < fe["mean"]
     assert fa["ratio_filter_to_batch"]["position_mean"] > 1.0
     assert abs(fa["isam2"]["online"]["position_error"]["mean"] - fe["mean"]) < 0.005
+
+
+def test_slip_recovery_steps_get_the_filters_inflated_odometry_noise():
+    from sigmaslam.reference.problem import planar_problem
+    from sigmaslam.reference.runs import apply_slip_recovery
+
+    T = np.array([make_pose(np.eye(3), np.array([k, 0.0, 0.0])) for k in range(4)])
+    settings = {"noise": {"slip_inflation": 5.0}}
+    problem = planar_problem(T, T, [], {}, settings)
+    Q = problem.odometry_covariance.copy()
+    decisions = [{"scan": 12, "measurement": 0, "kind": "match", "slip_recovery": True},
+                 {"scan": 11, "measurement": 0, "kind": "match", "slip_recovery": False}]
+    apply_slip_recovery(problem, decisions, np.array([10, 11, 12, 13]), settings)
+    np.testing.assert_allclose(problem.odometry_covariance[1], 25.0 * Q[1])  # step into scan 12
+    np.testing.assert_allclose(problem.odometry_covariance[[0, 2]], Q[[0, 2]])

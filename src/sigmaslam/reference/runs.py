@@ -13,7 +13,8 @@ The measurements come from the association log, which records each plane's ``z =
 noise ``R`` and its centroid as the filter used them. For older logs without them, pass the run's
 re-extracted planes (``sequence``): the noise is then rebuilt by the filter's own code with the
 run's noise settings (after the ``min_points`` filter), and the number of planes per scan must
-match the log.
+match the log. A scan whose decisions are flagged ``slip_recovery`` (the filter re-predicted it
+with its odometry noise inflated by ``slip_inflation``) gets that inflated ``Q`` here too.
 """
 
 from __future__ import annotations
@@ -32,6 +33,18 @@ from .problem import PlanarProblem, noise_settings, planar_problem
 Array = NDArray[np.float64]
 
 USED = ("match", "new")
+
+
+def apply_slip_recovery(problem: PlanarProblem, decisions: Sequence[dict], scans: Array,
+                        settings: dict) -> None:
+    """Scale ``Q_k`` by ``slip_inflation²`` for the scans whose decisions say ``slip_recovery``: the
+    filter predicted those steps again with the wider odometry noise, so the reference uses it too."""
+    k_of = {int(s): k for k, s in enumerate(np.asarray(scans, dtype=int))}
+    slipped = {k_of[int(d["scan"])] for d in decisions if d.get("slip_recovery") and int(d["scan"]) in k_of}
+    factor = float(settings.get("noise", {}).get("slip_inflation", 1.0)) ** 2
+    for k in slipped:
+        if k >= 1:
+            problem.odometry_covariance[k - 1] *= factor
 
 
 @dataclass
@@ -141,8 +154,10 @@ def filter_association_problem(
                                      "plane", line=row + 1)
         m = meas_by_scan[k][i]
         meas.append((k, int(d["landmark"]), m.z, m.R))
-    return planar_problem(odometry_poses, state_to_pose(np.asarray(x_vehicle, dtype=float)), meas, landmarks,
-                          settings, association="filter", dropped=dropped)
+    problem = planar_problem(odometry_poses, state_to_pose(np.asarray(x_vehicle, dtype=float)), meas,
+                             landmarks, settings, association="filter", dropped=dropped)
+    apply_slip_recovery(problem, decisions, scans, settings)
+    return problem
 
 
 def true_association_problem(
@@ -180,6 +195,8 @@ def true_association_problem(
             else:
                 taken.add(true_id)
                 meas.append((k, int(true_id), m.z, m.R))
-    return planar_problem(odometry_poses, state_to_pose(np.asarray(x_vehicle, dtype=float)), meas, None,
-                          settings, association="true",
-                          dropped={"unlabelled": unlabelled, "repeated_in_scan": repeated})
+    problem = planar_problem(odometry_poses, state_to_pose(np.asarray(x_vehicle, dtype=float)), meas, None,
+                             settings, association="true",
+                             dropped={"unlabelled": unlabelled, "repeated_in_scan": repeated})
+    apply_slip_recovery(problem, decisions, scans, settings)
+    return problem
