@@ -162,18 +162,53 @@ class MemoryTrace:
         return last[0], last[1], max(s[1] for s in upto), last[3]
 
 
+@dataclass
+class TracedRun:
+    """A second run of the same sequence under ``tracemalloc`` (one frame per allocation): the traced
+    heap at every checkpoint and a snapshot at the first and the last, to attribute the growth
+    between them to source lines."""
+
+    checkpoints: tuple[int, ...]
+    heap: dict[int, int] = field(default_factory=dict)
+    snapshots: dict[int, object] = field(default_factory=dict)
+
+    def __call__(self, stage: str, done: int, total: int | None) -> None:
+        import tracemalloc
+
+        if done in self.checkpoints:
+            self.heap[done] = tracemalloc.get_traced_memory()[0]
+            if done in (self.checkpoints[0], self.checkpoints[-1]):
+                self.snapshots[done] = tracemalloc.take_snapshot()
+
+    def growth_by_line(self, top: int = 6) -> list[tuple[str, str, int, int]]:
+        """``(file:line, code, bytes, blocks)`` of the lines whose live allocations grew the most."""
+        import linecache
+
+        a, b = self.snapshots[self.checkpoints[0]], self.snapshots[self.checkpoints[-1]]
+        out = []
+        for stat in b.compare_to(a, "lineno")[:top]:
+            frame = stat.traceback[0]
+            parts = Path(frame.filename).parts
+            keep = parts[parts.index("sigmaslam"):] if "sigmaslam" in parts else parts[-2:]
+            code = linecache.getline(frame.filename, frame.lineno).strip()
+            out.append((f"{'/'.join(keep)}:{frame.lineno}", code, stat.size_diff, stat.count_diff))
+        return out
+
+
 def _table(head: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
 
 
-def run(quick: bool = False, filter_name: str = "rspkf", n_scans: int | None = None) -> str:
+def run(quick: bool = False, filter_name: str = "rspkf", n_scans: int | None = None,
+        trace: bool = True) -> str:
     """Run the benchmark and return its Markdown tables.
 
     Full: the default campus (468 views, from the cache of ``sigmaslam demo``, generated when
     missing) driven around 6.4 times, 3,000 scans. Quick: a 40-scan campus driven back and forth
-    for 300 scans (a smoke run).
+    for 300 scans (a smoke run). With ``trace`` the sequence runs a second time under
+    ``tracemalloc`` (planes already cached) to attribute the memory growth to source lines.
     """
     from ..datasets.campus import ensure_default_campus, generate_campus
     from ..datasets.uos import UosDataset
@@ -203,6 +238,16 @@ def run(quick: bool = False, filter_name: str = "rspkf", n_scans: int | None = N
                                  description=f"campus driven {total / n_views:.1f} times")
         wall = time.perf_counter() - t0
         rss_result = rss_bytes()
+        traced = TracedRun(checkpoints)
+        if trace:  # the same sequence again (planes cached), every allocation traced
+            import tracemalloc
+
+            tracemalloc.start(1)
+            try:
+                run_planar_slam(drive, filter_name, settings=SlamSettings(), extractor=drive.extract,
+                                ground_truth=truth, progress=traced)
+            finally:
+                tracemalloc.stop()
 
     n_lm = result.timings["n_landmarks"]
     filt = result.timings["filter"]
@@ -251,6 +296,15 @@ def run(quick: bool = False, filter_name: str = "rspkf", n_scans: int | None = N
          f"{cache / MIB:.1f}", "–"],
     ]
     table2 = _table(["what the finished run holds", "count", "MiB", "KiB per scan"], kept)
+    table3 = ""
+    if traced.snapshots:
+        c0, c1 = checkpoints[0], checkpoints[-1]
+        heap = " · ".join(f"{c}: {traced.heap[c] / MIB:.1f}" for c in checkpoints)
+        lines = [[f"`{where}`", f"`{code[:70]}`", f"{size / MIB:+.2f}", f"{size / (c1 - c0) / 1024:.2f}",
+                  f"{count:+d}"] for where, code, size, count in traced.growth_by_line()]
+        table3 = (f"\nSecond run under `tracemalloc`: live heap allocated during the run, MiB, at scans "
+                  f"{heap}. The source lines whose live allocations grew most from scan {c0} to {c1}:\n\n"
+                  + _table(["allocated at", "code", "MiB", "KiB per scan", "blocks"], lines) + "\n")
     d_rss = trace.at(checkpoints[-1])[1] - base[1]
     d_scans = checkpoints[-1] - checkpoints[0]
     mode = ("the default campus (468 views, a closed loop)" if closed else
@@ -264,5 +318,5 @@ def run(quick: bool = False, filter_name: str = "rspkf", n_scans: int | None = N
         f"after assembling the result {rss_result / MIB:.0f} MiB; wall time {wall:.0f} s "
         f"({T / wall:.1f} scans/s).\n\n{table1}\n\n"
         f"RSS growth from scan {checkpoints[0]} to {checkpoints[-1]}: {d_rss / MIB:+.1f} MiB, "
-        f"{d_rss / max(d_scans, 1) / 1024:.1f} KiB per scan.\n\n{table2}\n"
+        f"{d_rss / max(d_scans, 1) / 1024:.1f} KiB per scan.\n\n{table2}\n{table3}"
     )
