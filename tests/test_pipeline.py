@@ -86,3 +86,22 @@ def test_write_run_and_comparison_folders(loop, tmp_path):
     md = (comp / "comparison.md").read_text()
     assert "odometry only" in md and "rspkf" in md
     assert (comp / "ekf" / "trajectory.tum").is_file()
+
+
+def test_an_odometry_slip_is_recovered_instead_of_remapping_the_world(loop):
+    import dataclasses
+
+    from sigmaslam.geometry import make_pose, rot_z
+
+    seq, truth = loop
+    slip = make_pose(rot_z(np.deg2rad(3.0)), [0.3, 0.0, 0.0])  # a 3° yaw and 0.3 m slip at scan 20
+    T20 = seq[20].odometry_pose
+    jump = T20 @ slip @ np.linalg.inv(T20)  # one slip in the increment into scan 20, none after
+    slipped = [dataclasses.replace(s, odometry_pose=jump @ s.odometry_pose if k >= 20 else s.odometry_pose)
+               for k, s in enumerate(seq)]
+    r = run_planar_slam(slipped, "ckf", ground_truth=truth)
+    at = [d for d in r.decisions if d["scan"] == 20]
+    assert all(d["slip_recovery"] for d in at)
+    assert sum(d["kind"] == "match" for d in at) >= 3
+    assert r.metrics["position_error"]["max"] < 0.3
+    assert len(r.landmarks) <= 21

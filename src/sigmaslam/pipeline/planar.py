@@ -61,6 +61,10 @@ class NoiseSettings:
         distance_floor: floor on the standard deviation of d (m).
         initial_sigma: standard deviation of the first pose (position m, angles rad); the map is
             anchored at the first ``.pose``.
+        slip_inflation, slip_min_planes: slip recovery. When at least ``slip_min_planes`` planes
+            miss every gate and no more planes match than miss (:meth:`PlanarSlam.lost`), the
+            prediction is redone with ``Q`` scaled by ``slip_inflation²`` and the planes are
+            associated again (logged as ``slip_recovery`` in the association log).
     """
 
     odometry_sigma: tuple[float, ...] = (0.025, 0.0067, 0.0067, 0.0021, 0.0026, 0.0046)
@@ -70,6 +74,8 @@ class NoiseSettings:
     level_normal_floor: float = float(np.deg2rad(3.0))
     distance_floor: float = 0.04
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
+    slip_inflation: float = 10.0
+    slip_min_planes: int = 2
 
     @classmethod
     def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:
@@ -173,14 +179,19 @@ class PlanarSlam:
         """Process one scan's odometry ``u`` (None for the first scan) and measured planes."""
         t = {}
         t0 = time.perf_counter()
+        before = self.state.copy() if odometry is not None else None
         if odometry is not None:
-            self.state = self.engine.predict(self.state, odometry,
-                                             self.settings.noise.odometry_covariance(odometry))  # 22-23
+            Q = self.settings.noise.odometry_covariance(odometry)
+            self.state = self.engine.predict(self.state, odometry, Q)                        # eqs 22-23
         t["predict"] = time.perf_counter() - t0
         planes = [p for p in planes if p.n_points >= self.settings.min_points]
         z, R = self.measurements(planes)                                                     # eq 31
         t1 = time.perf_counter()
         association = self.associate(planes, z, R)                              # χ² gate + extents
+        slip = before is not None and self.lost(association)
+        if slip:  # an odometry slip: predict again with a wider Q, associate again
+            self.state = self.engine.predict(before, odometry, Q * self.settings.noise.slip_inflation**2)
+            association = self.associate(planes, z, R)
         t2 = time.perf_counter()
         self.update(association, z, R)                                                  # eqs 24-25
         t3 = time.perf_counter()
@@ -196,7 +207,8 @@ class PlanarSlam:
                 row["landmark"] = next(new_iter)
             # the measurement as the filter used it, so a batch reference can rebuild its factor
             row.update(z=z[d.measurement].tolist(), R=R[d.measurement].tolist(),
-                       centroid=np.asarray(planes[d.measurement].centroid, float).tolist())
+                       centroid=np.asarray(planes[d.measurement].centroid, float).tolist(),
+                       slip_recovery=bool(slip))
             decisions.append(row)
         nv = self.state.vehicle_size
         return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
@@ -204,6 +216,16 @@ class PlanarSlam:
                           len(self.state.landmark_ids), decisions, t)
 
     # ----------------------------------------------------------------- the parts
+    def lost(self, association: Association) -> bool:
+        """Did the prediction lose the map? At least ``slip_min_planes`` measured planes fell
+        outside the χ² gate of every landmark although plausible landmarks were in view, and fewer
+        planes matched than failed (or as many): the signature of an odometry slip (heavy-tailed errors that
+        the Gaussian ``Q`` does not cover), not of new planes."""
+        failed = sum(1 for d in association.decisions
+                     if d.kind in ("new", "discard") and d.reason != "no landmark in view"
+                     and d.mahalanobis2 is not None)
+        return failed >= self.settings.noise.slip_min_planes and len(association.matches) <= failed
+
     def measurements(self, planes: list) -> tuple[Array, Array]:
         """``z = [n_L, d_L]`` of each measured plane and its noise ``R`` (see :class:`NoiseSettings`)."""
         noise = self.settings.noise
