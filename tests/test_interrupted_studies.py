@@ -179,14 +179,15 @@ def test_study_survives_a_killed_dask_worker(tmp_path, map_file, reference):
         proc = _cli(["sim2d", *STUDY, "--dask", cluster.scheduler_address, "--map", str(map_file),
                      "--out", str(out)], tmp_path / "dask.log")
         try:
+            client.run(exec, "import sigmaslam.sim.montecarlo")  # while the CLI starts up
             victim = None
             deadline = time.monotonic() + 40.0
             while victim is None and time.monotonic() < deadline:
-                _wait_for_chunks(proc, checkpoints, at_least=1)
+                # saved before asking what is running: a saved chunk was fetched and released before
+                saved = set(_wait_for_chunks(proc, checkpoints, at_least=1))
                 busy = {w: keys for w, keys in client.processing().items() if keys and w in pids}
                 if busy:
                     victim, lost = next(iter(busy.items()))
-                    saved = set(_finished_chunks(checkpoints))
                     os.kill(pids[victim], signal.SIGKILL)
                 else:
                     time.sleep(0.01)
