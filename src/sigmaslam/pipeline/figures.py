@@ -91,14 +91,14 @@ def figure_map(
     if walls:
         ax.add_collection(LineCollection([np.vstack([w, w[:1]]) for w in walls], colors="#555555",
                                          linewidths=1.0))
-    if truth is not None:
-        ax.plot(truth[:, 0, 3], truth[:, 1, 3], color="#ff8c00", lw=1.6, label="ground truth")
     if odometry is not None:
         ax.plot(odometry[:, 0, 3], odometry[:, 1, 3], "--", color=color_for("odometry"), lw=1.0,
                 label="odometry only")
     c = color_for(result.filter)
     p = result.poses[:, :3, 3]
-    ax.plot(p[:, 0], p[:, 1], color=c, lw=1.3, label=f"{result.filter.upper()} estimate")
+    ax.plot(p[:, 0], p[:, 1], color=c, lw=1.8, label=f"{result.filter.upper()} estimate")
+    if truth is not None:  # drawn over the estimate, thinner, so both stay visible where they agree
+        ax.plot(truth[:, 0, 3], truth[:, 1, 3], color="#ff8c00", lw=0.9, label="ground truth", zorder=3)
     sel = np.arange(0, len(p), max(1, every))
     covs = result.P_vehicle[sel][:, :2, :2]
     th = np.linspace(0, 2 * np.pi, 33)
