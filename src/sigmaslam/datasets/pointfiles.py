@@ -179,6 +179,8 @@ def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
         raise InputError(path, "PCD header: FIELDS, SIZE, TYPE and COUNT differ in length")
     if min(counts) < 1 or n < 0 or width < 0 or height < 0:
         raise InputError(path, "PCD header: COUNT must be >= 1, WIDTH, HEIGHT and POINTS >= 0")
+    if sum(counts) > len(raw):  # each value takes at least one byte: a COUNT like 1e20 is no file
+        raise InputError(path, f"PCD header: {sum(counts)} values per point is more than the file holds")
     cols: list[str] = []
     dtype_fields = []
     for k, (f, s, t, c) in enumerate(zip(fields, sizes, types, counts)):
