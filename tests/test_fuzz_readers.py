@@ -197,13 +197,13 @@ def _expect(data: bytes, columns: set[int], header: bool):
 # --------------------------------------------------------------------------------------------
 
 @FUZZ
-@given(data=numeric_files(3))
-def test_fuzz_uos_points(data):
+@given(data=numeric_files(3), grid=st.sampled_from([None, "auto"]))
+def test_fuzz_uos_points(data, grid):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "scan000.3d", data)
         rows, bad_line = _expect(data, {3, 4}, header=True)
         try:
-            pts = uos.read_points(path, grid_shape=None)
+            pts = uos.read_points(path, grid_shape=grid)
         except InputError as exc:
             assert bad_line is not None, f"rejected a good file: {exc}"
             check_error(exc, path, bad_line)
@@ -872,6 +872,7 @@ _PCD = "FIELDS x y z\nSIZE {size}\nTYPE {type}\nCOUNT {count}\nWIDTH 1\nPOINTS {
     ("a.pcd", _PCD.format(size="4 4 4", type="F F F", count="0 1 1", n=1) + "\0" * 12),
     ("a.pcd", _PCD.format(size="4 4 4", type="F F F", count="1 1 1", n=-1) + "\0" * 12),
     ("a.pcd", _PCD.format(size="16 16 16", type="I I I", count="1 1 1", n=1) + "\0" * 48),
+    ("a.pcd", _PCD.format(size="4 4 4", type="F F F", count="99999999999999999999 1 1", n=1)),  # hung
     ("a.npy", ""),
 ])
 def test_point_file_cases_found_by_fuzzing(tmp_path, name, raw):
@@ -930,3 +931,32 @@ def test_fuzz_cli_sim2d_bad_map_or_config(case, values, which):
         status, _, err = run_cli(["sim2d", "--runs", "1", "--filters", "ekf", "--workers", "1",
                                   "--no-figures", f"--{which}", str(path), "--out", str(out)])
         assert_user_error(status, err, out, {path.name})
+
+
+@FUZZ
+@given(rows=st.integers(1, 6), cols=st.integers(4, 24), drop=st.lists(st.integers(0, 143), max_size=3),
+       far=st.lists(st.integers(0, 143), max_size=5), seed=st.integers(0, 10**6))
+def test_fuzz_organized_scan_grid(rows, cols, drop, far, seed):
+    """A sweep grid with lines dropped and "no return" values: a consistent grid or none, no crash."""
+    rng = np.random.default_rng(seed)
+    el = np.deg2rad(np.linspace(-40, 40, cols))
+    az = np.deg2rad(np.linspace(-170, 170, rows))
+    A, E = np.meshgrid(az, el, indexing="ij")
+    dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
+    p = dirs * rng.uniform(1, 20, (len(dirs), 1))
+    p_cm = uos.points_to_uos(p)
+    gone = [i for i in far if i < len(p_cm)]
+    p_cm[gone] = uos.points_to_uos(dirs[gone]) / 100.0 * uos.NO_RETURN_CM  # "no return" along the beam
+    keep = np.ones(len(p_cm), dtype=bool)
+    keep[[i for i in drop if i < len(p_cm)]] = False
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "scan000.3d"
+        path.write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in p_cm[keep].tolist()))
+        pts = uos.read_points(path)
+        assert np.isfinite(pts.points).all()
+        n = int(keep.sum())
+        if pts.grid_shape is not None:
+            r, c = pts.grid_shape
+            assert r * c == n and pts.valid.shape == (n,) and pts.valid.sum() == len(pts.points)
+        if not drop and rows >= 2 and cols >= 8:
+            assert pts.grid_shape == (rows, cols)  # an intact sweep grid is recognised
