@@ -16,11 +16,13 @@ deeper search: ``SIGMASLAM_FUZZ_EXAMPLES=2000 pytest tests/test_fuzz_readers.py`
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import math
 import os
 import re
+import signal
 import tempfile
 from pathlib import Path
 
@@ -40,6 +42,30 @@ FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 FUZZ_CLI = settings(max_examples=max(1, EXAMPLES * 5 // 16), deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+#: wall-clock limit of one example (generous: the machine may be busy)
+EXAMPLE_SECONDS = 60
+
+
+def bounded(test):
+    """Fail an example that runs longer than EXAMPLE_SECONDS (a reader that hangs is a bug too)."""
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        if not hasattr(signal, "setitimer"):  # not POSIX: no per-example time limit
+            return test(*args, **kwargs)
+
+        def expire(signum, frame):
+            raise TimeoutError(f"one example took more than {EXAMPLE_SECONDS} s")
+
+        previous = signal.signal(signal.SIGALRM, expire)
+        signal.setitimer(signal.ITIMER_REAL, EXAMPLE_SECONDS)
+        try:
+            return test(*args, **kwargs)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, previous)
+
+    return run
 
 
 # --------------------------------------------------------------------------------------------
@@ -198,6 +224,7 @@ def _expect(data: bytes, columns: set[int], header: bool):
 
 @FUZZ
 @given(data=numeric_files(3), grid=st.sampled_from([None, "auto"]))
+@bounded
 def test_fuzz_uos_points(data, grid):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "scan000.3d", data)
@@ -221,6 +248,7 @@ def test_fuzz_uos_points(data, grid):
 
 @FUZZ
 @given(data=numeric_files(3, max_lines=4))
+@bounded
 def test_fuzz_uos_pose(data):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "scan000.pose", data)
@@ -238,6 +266,7 @@ def test_fuzz_uos_pose(data):
 
 @FUZZ
 @given(data=numeric_files(17, max_lines=4))
+@bounded
 def test_fuzz_uos_frames(data):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "scan000.frames", data)
@@ -278,6 +307,7 @@ def _data_line(data: bytes, row: int) -> int:
 
 @FUZZ
 @given(data=numeric_files(8, max_lines=6))
+@bounded
 def test_fuzz_tum(data):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "traj.tum", data)
@@ -302,6 +332,7 @@ def test_fuzz_tum(data):
 
 @FUZZ
 @given(data=numeric_files(12, max_lines=6))
+@bounded
 def test_fuzz_kitti_and_autodetect(data):
     with tempfile.TemporaryDirectory() as d:
         path = _write(d, "traj.txt", data)
@@ -334,6 +365,7 @@ def test_fuzz_kitti_and_autodetect(data):
 @given(numbers=st.lists(st.integers(0, 40), min_size=1, max_size=8, unique=True).map(sorted),
        stamps=st.lists(st.integers(-3, 45), max_size=12, unique=True),
        fmt=st.sampled_from(["tum", "kitti"]))
+@bounded
 def test_fuzz_ground_truth_matching_with_gaps(numbers, stamps, fmt):
     """Scan numbers with gaps against trajectories of any length: matched rows or an InputError."""
     with tempfile.TemporaryDirectory() as d:
@@ -387,6 +419,7 @@ def _scan_points(n: int) -> np.ndarray:
 @given(numbers=st.lists(st.integers(0, 2000), min_size=0, max_size=5, unique=True),
        missing_pose=st.sets(st.integers(0, 4), max_size=2),
        metadata=st.none() | METADATA | st.binary(max_size=30))
+@bounded
 def test_fuzz_uos_folder(numbers, missing_pose, metadata):
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
@@ -469,6 +502,7 @@ def _mutate_line(draw, line: str) -> str:
 
 @FUZZ
 @given(st.data())
+@bounded
 def test_fuzz_log2d(data):
     lines, _ = data.draw(log_lines())
     mutated = None
@@ -503,6 +537,7 @@ def test_fuzz_log2d(data):
 
 @FUZZ
 @given(before=st.integers(0, 4), sep=st.sampled_from(["\x0c", "\x0b", "\x1c", "\x85", "\u2028", "\u2029"]))
+@bounded
 def test_log2d_line_numbers_count_newlines_only(before, sep):
     """Line numbers are those an editor shows: odd Unicode separators inside comments do not count."""
     lines = [f"# comment{sep}with a separator"] * before + ["ODOM_VW 0 1 0", "OBS 0 1 x"]
@@ -538,6 +573,7 @@ def map_files(draw) -> tuple[bytes, int | None]:
 
 @FUZZ
 @given(map_files())
+@bounded
 def test_fuzz_map_file(case):
     data, mutated = case
     with tempfile.TemporaryDirectory() as d:
@@ -583,6 +619,7 @@ def _toml_value(v) -> str:
 @given(values=st.dictionaries(st.sampled_from([*SIM_KEYS, "speeed", "sim"]), CONFIG_VALUES, max_size=4),
        fmt=st.sampled_from(["toml", "json", "toml-table", "garbage"]),
        garbage=st.binary(max_size=60))
+@bounded
 def test_fuzz_sim_config(values, fmt, garbage):
     if fmt == "json":
         data = json.dumps(values).encode()
@@ -637,6 +674,7 @@ def _good_dataset(folder: Path, n: int = 2) -> None:
 @FUZZ_CLI
 @given(data=numeric_files(3, max_lines=6), target=st.sampled_from(["scan001.3d", "scan001.pose",
                                                                    "scan000.pose", "groundtruth.txt"]))
+@bounded
 def test_fuzz_cli_run_bad_dataset(data, target):
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d) / "data"
@@ -664,6 +702,7 @@ def test_fuzz_cli_run_bad_dataset(data, target):
 
 @FUZZ_CLI
 @given(missing=st.sampled_from(["scan000.pose", "scan001.pose"]), meta=st.none() | st.binary(max_size=20))
+@bounded
 def test_cli_run_missing_companion(missing, meta):
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d) / "data"
@@ -679,6 +718,7 @@ def test_cli_run_missing_companion(missing, meta):
 
 @FUZZ_CLI
 @given(st.data())
+@bounded
 def test_fuzz_cli_slam2d_bad_log(data):
     lines, _ = data.draw(log_lines())
     k = data.draw(st.integers(0, len(lines) - 1))
@@ -703,6 +743,7 @@ def test_fuzz_cli_slam2d_bad_log(data):
                                      "n_max", "bogus"]), CONFIG_VALUES, min_size=1, max_size=3)
     .map(lambda v: "".join(f"{k} = {_toml_value(x)}\n" for k, x in v.items())),
     st.text(max_size=40)))
+@bounded
 def test_fuzz_cli_slam2d_config(text):
     """A stranger's TOML config: a run or a one-line error, never a traceback."""
     log = Path(__file__).parents[1] / "src" / "sigmaslam" / "data" / "example2d.log"
@@ -786,6 +827,7 @@ def _check_points(path: Path) -> None:
 
 @FUZZ
 @given(st.data())
+@bounded
 def test_fuzz_ply(data):
     n = data.draw(st.integers(0, 5))
     fmt = data.draw(st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian"]))
@@ -805,6 +847,7 @@ def test_fuzz_ply(data):
 
 @FUZZ
 @given(st.data())
+@bounded
 def test_fuzz_pcd(data):
     n = data.draw(st.integers(0, 5))
     kind = data.draw(st.sampled_from(["ascii", "binary"]))
@@ -823,6 +866,7 @@ def test_fuzz_pcd(data):
 
 @FUZZ
 @given(data=numeric_files(3, max_lines=8), commas=st.booleans())
+@bounded
 def test_fuzz_xyz(data, commas):
     if commas:
         data = data.replace(b" ", b",")
@@ -843,6 +887,7 @@ NPY_ARRAYS = st.one_of(
 
 @FUZZ
 @given(arr=NPY_ARRAYS, cut=st.integers(0, 200), garbage=st.booleans())
+@bounded
 def test_fuzz_npy(arr, cut, garbage):
     buf = io.BytesIO()
     np.save(buf, arr, allow_pickle=False)
@@ -909,6 +954,7 @@ def test_every_seed_option_rejects_negative_seeds():
 @FUZZ_CLI
 @given(case=map_files(), values=st.dictionaries(st.sampled_from(SIM_KEYS), CONFIG_VALUES, max_size=3),
        which=st.sampled_from(["map", "config"]))
+@bounded
 def test_fuzz_cli_sim2d_bad_map_or_config(case, values, which):
     """A study with a broken map or config stops before it starts: status 2, one line, no folder."""
     from sigmaslam.cli.main import COMMANDS
@@ -936,6 +982,7 @@ def test_fuzz_cli_sim2d_bad_map_or_config(case, values, which):
 @FUZZ
 @given(rows=st.integers(1, 6), cols=st.integers(4, 24), drop=st.lists(st.integers(0, 143), max_size=3),
        far=st.lists(st.integers(0, 143), max_size=5), seed=st.integers(0, 10**6))
+@bounded
 def test_fuzz_organized_scan_grid(rows, cols, drop, far, seed):
     """A sweep grid with lines dropped and "no return" values: a consistent grid or none, no crash."""
     rng = np.random.default_rng(seed)
