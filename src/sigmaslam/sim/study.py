@@ -20,6 +20,8 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -181,10 +183,23 @@ def run_study(
     return path, {f: merged[f] for f in settings.filters}
 
 
+def _exit_with_parent() -> None:
+    """Pool worker initializer: end the worker once the study process is gone (say SIGKILLed);
+    otherwise it would wait for work forever."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="sigmaslam-parent-watch", daemon=True).start()
+
+
 def _run_pool(todo: Sequence[ChunkTask], workers: int, finished) -> None:
     """Chunks on a local process pool. On an interruption or error the queued chunks are cancelled
     and the workers stopped at once (finished chunks are already checkpointed)."""
-    pool = ProcessPoolExecutor(max_workers=workers)
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_exit_with_parent)
     try:
         futures = {pool.submit(run_chunk, t): t for t in todo}
         for fut in as_completed(futures):
