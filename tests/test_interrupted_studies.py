@@ -1,8 +1,9 @@
 """Interrupted and distributed Monte Carlo studies (issue 7, part 4).
 
-* A ``sigmaslam sim2d`` study run as a subprocess is SIGKILLed after some but not all of its chunks
-  are checkpointed: no output folder (not even a half-written one) is left, and the rerun computes
-  only the missing chunks and writes the same summary as an uninterrupted study with the same seeds.
+* A ``sigmaslam sim2d --workers 2`` study run as a subprocess is SIGKILLed after some but not all of
+  its chunks are checkpointed: its pool workers exit too, no output folder (not even a half-written
+  one) is left, and the rerun computes only the missing chunks and writes the same summary as an
+  uninterrupted study with the same seeds.
 * A study on a real ``dask.distributed`` LocalCluster (loopback) loses one worker process to SIGKILL
   while it is running a chunk: the study completes, every run is present exactly once, and the
   summary equals the in-process one.
@@ -84,6 +85,26 @@ def _wait_for_chunks(proc: subprocess.Popen, checkpoints: Path, at_least: int, t
     pytest.fail(f"fewer than {at_least} chunks after {timeout} s")
 
 
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux ``/proc``; empty elsewhere)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 def _summary_without_timing(out: Path) -> str:
     d = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     del d["execution"]
@@ -129,11 +150,21 @@ def reference(map_file, tmp_path_factory) -> Path:
 def test_killed_study_resumes_without_recomputing(tmp_path, map_file, reference, monkeypatch):
     out = tmp_path / "study"
     checkpoints = tmp_path / ".study.checkpoints"  # where sim2d keeps the chunks of OUT
-    proc = _cli(["sim2d", *STUDY, "--workers", "1", "--map", str(map_file), "--out", str(out)],
+    proc = _cli(["sim2d", *STUDY, "--workers", "2", "--map", str(map_file), "--out", str(out)],
                 tmp_path / "killed.log")
     _wait_for_chunks(proc, checkpoints, at_least=3)
+    workers = _children(proc.pid)  # the process pool
     os.kill(proc.pid, signal.SIGKILL)
     assert proc.wait(timeout=10) == -signal.SIGKILL
+    if Path("/proc").is_dir():
+        assert workers, "no pool workers found"
+        deadline = time.monotonic() + 10.0
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        orphans = [w for w in workers if _alive(w)]
+        for w in orphans:
+            os.kill(w, signal.SIGKILL)
+        assert not orphans, "pool workers outlived the killed study"
 
     # no output folder, not even a temporary one; every checkpoint on disk is complete and readable
     assert not out.exists()
