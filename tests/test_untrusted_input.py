@@ -293,3 +293,12 @@ def test_report_of_a_missing_or_forged_folder_is_a_user_error(tmp_path):
         report_planar.planar_report(forged)
     assert "comparison.json" in str(err.value)
     assert os.fspath(forged) in str(err.value)
+
+
+@pytest.mark.xfail(strict=True, reason="`sigmaslam run DATA --out DATA` replaces the dataset folder by the "
+                   "results: the scans are deleted (outputs.atomic_output_dir replaces any folder)")
+def test_run_with_out_equal_to_the_dataset_keeps_the_scans(tmp_path):
+    dataset = tmp_path / "data"
+    _write_dataset(dataset, n=2)
+    status, err = _cli(["run", str(dataset), "--out", str(dataset), "--filter", "ekf", "--no-figures"])
+    assert (dataset / "scan000.3d").is_file(), f"the dataset is gone (status {status}: {err.strip()})"
