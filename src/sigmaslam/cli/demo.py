@@ -37,6 +37,22 @@ def ensure_campus(scans: int | None, seed: int, cache: Path | None) -> Path:
     return Path(builder(**kwargs))
 
 
+def _batch_reference(runs: Path, names: list[str], dataset: Path) -> list[str]:
+    """Solve each filter's problem with the GTSAM batch reference (issue 6) when GTSAM is installed;
+    return notes for the report (what was done, or how to get it)."""
+    from ..errors import MissingExtraError
+
+    try:
+        from ..reference.folder import planar_reference
+
+        for name in names:
+            click.echo(f"reference: batch smoothing of the {name.upper()} run (GTSAM) ...")
+            planar_reference(runs / name, incremental=True, true_association=True, dataset=dataset)
+    except MissingExtraError as exc:
+        return [f"The batch smoothing reference was skipped: {exc}."]
+    return []
+
+
 @click.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results/demo"),
               show_default=True, help="Result folder: report.html and the run folders (runs/).")
@@ -78,11 +94,13 @@ def demo(out: Path, scans: int | None, seed: int, filters: str, cache: Path | No
     t_run = time.perf_counter() - t1
     with atomic_output_dir(out) as tmp:
         write_comparison(results, tmp / "runs")
+        notes = _batch_reference(tmp / "runs", names, root)
         report = planar_report(
             tmp / "runs",
             title="sigmaslam demo: planar SLAM on the synthetic campus with EKF, UKF, CKF and RSPKF",
             extra_settings={"seed": seed, "campus": str(root),
                             "wall time (extraction + 4 filters) [s]": round(t_run, 1)},
+            notes=notes,
         )
         write_report(tmp / "report.html", report)
     report_path = (out / "report.html").absolute()

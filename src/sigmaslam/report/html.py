@@ -51,6 +51,16 @@ class Figure:
 
 
 @dataclass
+class TextTable:
+    """A further table of plain text cells (escaped when rendered), e.g. the batch reference."""
+
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    caption: str = ""
+
+
+@dataclass
 class Report:
     """Everything the report shows.
 
@@ -63,6 +73,7 @@ class Report:
             "trajectories": [{"name", "color", "points": [[x,y,z]..], "dashed"}]}``; ``None`` hides it.
         paragraphs: free text shown under the table (escaped).
         verdicts: one-line comparisons (e.g. paired differences), shown as a list (escaped).
+        tables: further tables shown after the comparison (e.g. the batch smoothing reference).
     """
 
     title: str
@@ -74,6 +85,7 @@ class Report:
     paragraphs: list[str] = field(default_factory=list)
     verdicts: list[str] = field(default_factory=list)
     baseline: str | None = None
+    tables: list[TextTable] = field(default_factory=list)
 
 
 def safe_json(data) -> str:
@@ -185,6 +197,14 @@ def render_report(report: Report) -> str:
         parts.append("</section>")
     elif report.paragraphs:
         parts += [f"<p>{_e(p)}</p>" for p in report.paragraphs]
+    for t in report.tables:
+        head = "".join(f"<th>{_e(h)}</th>" for h in t.header)
+        body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in t.rows)
+        parts += [f"<section><h2>{_e(t.title)}</h2>",
+                  f"<table class='results'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"]
+        if t.caption:
+            parts.append(f"<p>{_e(t.caption)}</p>")
+        parts.append("</section>")
     if report.scene is not None:
         viewer = _asset("viewer.js").replace("</", "<\\/")  # cannot end the script element early
         n_planes = len(report.scene.get("planes", []))

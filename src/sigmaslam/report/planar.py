@@ -24,9 +24,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..eval.plots import color_for
-from .html import Figure, Report, TableRow
+from .html import Figure, Report, TableRow, TextTable
 
-__all__ = ["PAPER_MAX_POSITION_M", "planar_report", "scene_from_folder"]
+__all__ = ["PAPER_MAX_POSITION_M", "planar_report", "reference_table", "scene_from_folder"]
 
 #: the paper's maximum position error norm on the real Hannover set (§4.2, read off its text)
 PAPER_MAX_POSITION_M = {"ukf": 6.5, "ckf": 6.5, "rspkf": 4.0}
@@ -160,7 +160,61 @@ def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM wi
                    "ellipses, ground truth and odometry (the paper's Fig. 5).")
         report.figures.insert(0, Figure(caption, fig5.read_bytes()))
     report.scene = scene_from_folder(folder, map_filter)
+    table_ref = reference_table(folder, filters)
+    if table_ref is not None:
+        report.tables.append(table_ref)
     return report
+
+
+def _pair(stats: dict | None, scale: float = 1.0) -> str:
+    if not stats:
+        return "–"
+    return f"{scale * _f(stats.get('mean')):.3f} / {scale * _f(stats.get('max')):.3f}"
+
+
+def reference_table(folder: Path, filters: list[str]) -> TextTable | None:
+    """Each filter next to the batch smoothing reference (``sigmaslam reference``) of its own run:
+    errors, the ratio filter / reference and the time per step; ``None`` when no run has one."""
+    rows = []
+    for name in filters:
+        metrics = folder / name / "metrics.json"
+        ref = _load_json(metrics).get("reference") if metrics.exists() else None
+        if not ref:
+            continue
+        own = ref.get("filter_association", {})
+        batch = own.get("batch", {})
+        ratio = own.get("ratio_filter_to_batch", {})
+        true = ref.get("true_association", {}).get("batch", {})
+        isam = own.get("isam2", {})
+        fe = ref.get("filter_errors", {})
+        rows.append([
+            name.upper(),
+            _pair(fe.get("position_error")),
+            _pair(batch.get("position_error")),
+            f"{_f(ratio.get('position_mean')):.2f} / {_f(ratio.get('position_max')):.2f}",
+            _pair(true.get("position_error")),
+            f"{_f(fe.get('rotation_error', {}).get('mean_deg')):.2f} / "
+            f"{_f(batch.get('rotation_error', {}).get('mean_deg')):.2f}",
+            f"{_f(ref.get('filter_ms_per_scan')):.1f}",
+            f"{_f(batch.get('ms_per_step')):.2f}",
+            f"{_f(isam.get('ms_per_step')):.2f}" if isam else "–",
+        ])
+    if not rows:
+        return None
+    return TextTable(
+        title="How close to the optimum: the batch smoothing reference (GTSAM)",
+        header=["filter", "filter mean / max position error [m]",
+                "reference (filter's association) mean / max [m]", "ratio filter / reference (mean / max)",
+                "reference (true association) mean / max [m]", "mean rotation error filter / reference [°]",
+                "filter ms/scan", "batch LM ms/scan", "iSAM2 ms/scan"],
+        rows=rows,
+        caption="The reference solves the same problem (same odometry, plane measurements and noise models) "
+                "as one nonlinear least-squares smoothing problem with Levenberg-Marquardt, started from the "
+                "filter's estimate; with the filter's own association decisions, and with the true "
+                "association from the synthetic world (telling association mistakes from filter "
+                "approximation). A smoother uses future data: ratios near 1 mean the filter is close to what "
+                "the data allows. See docs/reference.md.",
+    )
 
 
 def _odometry_rotation(metrics_path: Path) -> dict:
