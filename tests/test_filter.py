@@ -192,3 +192,17 @@ def test_filterpy_unscented_and_cubature_agree():
             update(ours_rule, x, P, lambda X: np.apply_along_axis(hx, 1, X), z, R)
             np.testing.assert_allclose(x, np.ravel(peer.x), rtol=1e-9, atol=1e-10)
             np.testing.assert_allclose(P, peer.P, rtol=1e-8, atol=1e-10)
+
+
+def test_covariance_stays_exactly_symmetric():
+    """Updates keep P symmetric by construction (a symmetric rank-k product, mirrored blocks)."""
+    rng = np.random.default_rng(9)
+    x, P = random_state(rng, 12)
+    for rule in rules():
+        for _ in range(5):
+            predict(rule, x, P, lambda X, U: X + 0.1 * np.sin(U), u=np.ones(3), Q=0.1 * np.eye(3),
+                    indices=[0, 1, 2])
+            update(rule, x, P, lambda X: np.stack([np.hypot(X[:, 3] - X[:, 0], X[:, 4] - X[:, 1]),
+                                                   np.arctan2(X[:, 4] - X[:, 1], X[:, 3] - X[:, 0])], axis=1),
+                   np.array([3.0, 0.2]), np.diag([0.1, 0.01]), indices=[0, 1, 2, 3, 4])
+            assert np.array_equal(P, P.T)
