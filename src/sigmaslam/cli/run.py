@@ -88,6 +88,8 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
                                   description=description)
         write_comparison(results, out, figures=not no_figures)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
+        for r in results:
+            click.echo(constraints_line(r))
     else:
         with bar:
             result = run_planar_slam(scans, settings.filter, settings=settings, max_scans=max_scans,
@@ -99,4 +101,21 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
                        f"max {m['position_error']['max']:.3f} m; rotation error mean "
                        f"{m['rotation_error']['mean_deg']:.2f} deg "
                        f"(odometry only: max {m['odometry_position_error']['max']:.3f} m)")
+        click.echo(constraints_line(result))
     click.echo(f"results in {out}")
+
+
+def constraints_line(result) -> str:
+    """One console line: which scans' planes left a pose direction unobserved (translation or rotation
+    rank < 3), with the most common unobserved directions."""
+    from collections import Counter
+
+    from ..pipeline.constraints import scan_ranges, underconstrained
+
+    bad = underconstrained(result.constraints)
+    if not bad:
+        return f"{result.filter}: every scan's planes constrain all six pose directions"
+    kinds = Counter(c.describe() for c in result.constraints if c.scan in set(bad) and not c.anchor)
+    common = "; ".join(f"{n}× {text}" for text, n in kinds.most_common(3))
+    return (f"{result.filter}: {len(bad)} of {len(result.scans)} scans had too few plane constraints "
+            f"(scans {scan_ranges(bad)}); unobserved: {common}")

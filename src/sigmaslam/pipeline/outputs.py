@@ -8,7 +8,8 @@ One run (``write_run``)::
     DIR/states.npz                           scans, x_vehicle (T, 6), P_vehicle (T, 6, 6)
     DIR/metrics.json                         errors per scan and summaries (only with ground truth)
     DIR/associations.jsonl                   one JSON line per measured plane and scan
-    DIR/run.json                             filter, settings, dataset, summary, timings
+    DIR/run.json                             filter, settings, dataset, summary, timings, and per
+                                             scan the pose directions its planes constrain
     DIR/fig3_odometry_error.png, fig5_map.png, fig6_position_error.png, fig7_rotation_error.png
 
 Several filters (``write_comparison``): one such folder per filter under ``DIR/<filter>/`` plus
@@ -27,6 +28,7 @@ import numpy as np
 from ..datasets.trajectory import write_kitti, write_tum
 from ..eval.plots import save_figure
 from ..outputs import atomic_output_dir
+from .constraints import constraint_summary
 from .figures import figure_errors, figure_map, figure_odometry_error, landmark_polygons
 
 #: the paper's §4.2 figures on the real Hannover data (read off its text)
@@ -81,6 +83,10 @@ def summary(result) -> dict:
             "odometry_position_mean_m": m["odometry_position_error"]["mean"],
             "nees_mean": m["nees"]["time_average"],
         })
+    if result.constraints:
+        c = constraint_summary(result.constraints)
+        row.update(n_underconstrained=c["n_underconstrained"],
+                   underconstrained_scans=c["underconstrained_scans"])
     return row
 
 
@@ -92,14 +98,20 @@ def write_run_files(result, folder: Path, figures: bool = True) -> None:
     if result.ground_truth is not None:
         write_tum(folder / "groundtruth.tum", result.ground_truth, result.timestamps)
     _json(folder / "map.json", map_json(result))
+    ranks = {}
+    if result.constraints and len(result.constraints) == len(result.scans):
+        ranks = {"translation_rank": np.array([c.translation_rank for c in result.constraints]),
+                 "rotation_rank": np.array([c.rotation_rank for c in result.constraints])}
     np.savez_compressed(folder / "states.npz", scans=result.scans, x_vehicle=result.x_vehicle,
-                        P_vehicle=result.P_vehicle, timestamps=result.timestamps)
+                        P_vehicle=result.P_vehicle, timestamps=result.timestamps, **ranks)
     with open(folder / "associations.jsonl", "w", encoding="utf-8") as fh:
         for d in result.decisions:
             fh.write(json.dumps(d) + "\n")
     _json(folder / "run.json", {"filter": result.filter, "dataset": result.dataset,
                                 "settings": result.settings, "summary": summary(result),
-                                "wall_seconds": result.wall_seconds})
+                                "wall_seconds": result.wall_seconds,
+                                "constraints_summary": constraint_summary(result.constraints),
+                                "constraints": [c.to_dict() for c in result.constraints]})
     if result.metrics:
         _json(folder / "metrics.json", result.metrics)
     if figures:

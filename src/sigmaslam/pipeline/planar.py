@@ -37,6 +37,7 @@ from ..slam.planes import (
     plane_measurement_noise,
 )
 from ..slam.state import SlamState
+from .constraints import ScanConstraints, plane_constraints
 
 Array = NDArray[np.float64]
 
@@ -149,6 +150,7 @@ class StepRecord:
     n_landmarks: int
     decisions: list[dict]
     timings: dict[str, float]
+    constraints: ScanConstraints | None = None
 
 
 def make_rule_for(settings: SlamSettings):
@@ -193,8 +195,11 @@ class PlanarSlam:
             self.state = self.engine.predict(before, odometry, Q * self.settings.noise.slip_inflation**2)
             association = self.associate(planes, z, R)
         t2 = time.perf_counter()
+        nv = self.state.vehicle_size
+        P_prior = self.state.P[:nv, :nv].copy()
         self.update(association, z, R)                                                  # eqs 24-25
         t3 = time.perf_counter()
+        constraints = self.constraints(association, P_prior, scan_index, anchor=odometry is None)
         new_ids = self.augment(association, z, R)                                     # eqs 26, 32
         self.merge_extents(association, new_ids, planes, scan_index)                       # eq 33
         t4 = time.perf_counter()
@@ -210,10 +215,9 @@ class PlanarSlam:
                        centroid=np.asarray(planes[d.measurement].centroid, float).tolist(),
                        slip_recovery=bool(slip))
             decisions.append(row)
-        nv = self.state.vehicle_size
         return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
                           len(planes), len(association.matches), len(new_ids),
-                          len(self.state.landmark_ids), decisions, t)
+                          len(self.state.landmark_ids), decisions, t, constraints)
 
     # ----------------------------------------------------------------- the parts
     def lost(self, association: Association) -> bool:
@@ -275,6 +279,15 @@ class PlanarSlam:
         meas = [i for i, _ in association.matches]
         ids = [lid for _, lid in association.matches]
         self.state, _ = self.engine.update(self.state, ids, z[meas], R[meas])  # + unit norm (constrain)
+
+    def constraints(self, association: Association, P_prior: Array, scan: int,
+                    anchor: bool = False) -> ScanConstraints:
+        """Which pose directions the matched planes constrained (from their updated world normals)
+        and how much each vehicle variance dropped from ``P_prior`` in the update."""
+        ids = [lid for _, lid in association.matches]
+        normals = np.array([self.state.x[self.state.landmark_slice(lid)][:3] for lid in ids]).reshape(-1, 3)
+        nv = self.state.vehicle_size
+        return plane_constraints(scan, normals, P_prior, self.state.P[:nv, :nv], anchor=anchor)
 
     def augment(self, association: Association, z: Array, R: Array) -> list[int]:
         """Eq 26 with the augmentation model (eq 32) for every new plane; returns the new ids."""

@@ -54,6 +54,8 @@ class RunResult:
         decisions: the association log, one dict per measured plane (with its scan).
         timings: per-scan seconds: read, extract, predict, associate, update, augment, filter.
         metrics: filled by :func:`sigmaslam.pipeline.metrics.planar_metrics` when truth exists.
+        constraints: per scan, the pose directions its matched planes constrain
+            (:class:`~sigmaslam.pipeline.constraints.ScanConstraints`).
     """
 
     filter: str
@@ -72,6 +74,7 @@ class RunResult:
     timings: dict[str, Array]
     metrics: dict = field(default_factory=dict)
     wall_seconds: float = 0.0
+    constraints: list = field(default_factory=list)
 
 
 def _strip(planes: list) -> list:
@@ -195,6 +198,7 @@ def run_planar_slam(
         decisions=[d for r in records for d in r.decisions],
         timings={key: np.array([r.timings.get(key, np.nan) for r in records]) for key in keys},
         wall_seconds=wall,
+        constraints=[r.constraints for r in records if r.constraints is not None],
     )
     result.timings["n_landmarks"] = np.array([r.n_landmarks for r in records], dtype=float)
     result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
