@@ -31,6 +31,7 @@ def bench(name: str, quick: bool, out: Path | None) -> None:
 
     names = sorted(BENCHMARKS) if name == "all" else [name]
     parts = [f"Machine: {describe_machine()}\n"]
+    click.echo(parts[0])
     for n in names:
         module = importlib.import_module(f"sigmaslam.benchmarks.{BENCHMARKS[n]}")
         text = module.run(quick=quick)

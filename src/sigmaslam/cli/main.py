@@ -26,7 +26,7 @@ from ..errors import SigmaslamError  # noqa: E402
 
 #: subcommand name -> (module, attribute, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "bench": ("sigmaslam.cli.bench", "bench", "Run the benchmarks (filters, slam2d, planes, planar3d)."),
+    "bench": ("sigmaslam.cli.bench", "bench", "Run a benchmark (see docs/benchmarks.md)."),
     "demo": ("sigmaslam.cli.demo", "demo",
              "Synthetic campus, all four filters, one self-contained report.html."),
     "report": ("sigmaslam.cli.report", "report", "HTML report of a 'sigmaslam run --filters' folder."),
