@@ -305,3 +305,46 @@ def test_ground_only_leaves_x_y_and_yaw_free(ground, name):
     line = constraints_line(r)
     assert "39 of 40 scans" in line and "39× translation along x and y; rotation about z" in line
     assert len(r.landmarks) == 1
+
+
+# --- end to end: `sigmaslam run` on ray-cast corridor scans -----------------------------------
+@pytest.fixture(scope="module")
+def corridor_folder(tmp_path_factory):
+    """Five uos scans driving 1 m apart along a long ray-cast corridor (no end wall in range)."""
+    from features_scenes import Scene as RectScene
+    from features_scenes import ray_directions, rect_from_corners, scan_scene
+    from sigmaslam.datasets.uos import write_points, write_pose
+    from sigmaslam.geometry import make_pose
+
+    h, top, w = -1.0, 2.0, 1.5
+    folder = tmp_path_factory.mktemp("corridor")
+    rows, cols = 60, 180
+    for k in range(5):
+        x0, x1 = -40.0 - k, 40.0 - k  # the corridor in the sensor frame of scan k
+        rects = [rect_from_corners([x0, -w, h], [x1, -w, h], [x0, w, h]),
+                 rect_from_corners([x0, -w, top], [x1, -w, top], [x0, w, top]),
+                 rect_from_corners([x0, -w, h], [x1, -w, h], [x0, -w, top]),
+                 rect_from_corners([x0, w, h], [x1, w, h], [x0, w, top])]
+        with np.errstate(invalid="ignore"):  # rays parallel to a rectangle
+            sc = scan_scene(RectScene(rects, [], []), rows=rows, cols=cols, noise=0.01, max_range=20.0,
+                            seed=k)
+        full = ray_directions(rows, cols) * 32.767  # the no-return value keeps the grid
+        full[sc.valid] = sc.points
+        write_points(folder / f"scan{k:03d}.3d", full, decimals=3)
+        write_pose(folder / f"scan{k:03d}.pose", make_pose(np.eye(3), [float(k), 0.0, 1.0]))
+    return folder
+
+
+def test_run_command_lists_the_underconstrained_scans(corridor_folder, tmp_path, capsys):
+    from sigmaslam.cli.main import main
+
+    out = tmp_path / "run"
+    assert main(["run", str(corridor_folder), "--filter", "ekf", "--out", str(out), "--no-figures"]) == 0
+    printed = capsys.readouterr().out
+    assert ("ekf: 4 of 5 scans had too few plane constraints (scans 1-4); unobserved: 4× translation "
+            "along x") in printed
+    run = json.loads((out / "run.json").read_text())
+    assert run["summary"]["underconstrained_scans"] == [1, 2, 3, 4]
+    assert [c["translation_rank"] for c in run["constraints"]] == [0, 2, 2, 2, 2]
+    assert [c["rotation_rank"] for c in run["constraints"]] == [0, 3, 3, 3, 3]
+    assert all(c["n_used"] >= 4 for c in run["constraints"][1:])  # (the extractor may split the ceiling)
