@@ -17,16 +17,43 @@ from pathlib import Path
 from .errors import SigmaslamError
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_partials(out: Path) -> list[Path]:
+    """Delete ``.NAME.partial-PID-*`` folders next to ``out`` whose process no longer exists (left
+    by a run killed with SIGKILL, which cannot clean up after itself). Returns what was removed."""
+    removed = []
+    for cand in out.parent.glob(f".{out.name}.partial-*"):
+        parts = cand.name[len(f".{out.name}.partial-"):].split("-", 1)
+        if cand.is_dir() and parts[0].isdigit() and not _pid_alive(int(parts[0])):
+            shutil.rmtree(cand, ignore_errors=True)
+            removed.append(cand)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success."""
+    """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success.
+
+    The temporary folder is named ``.NAME.partial-PID-…``; leftovers of killed runs (dead PID) are
+    removed when the next run starts.
+    """
     out = Path(out).absolute()
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SigmaslamError(f"{parent}: cannot create output folder ({exc.strerror})") from exc
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    remove_stale_partials(out)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=parent))
     try:
         yield tmp
     except BaseException:

@@ -1,0 +1,54 @@
+"""Atomic result folders: renamed only on success, earlier results kept on failure, leftovers of
+killed runs removed, paths kept inside the output folder."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from sigmaslam.errors import SigmaslamError
+from sigmaslam.outputs import atomic_output_dir, remove_stale_partials, safe_child
+
+
+def test_success_renames_and_replaces(tmp_path):
+    out = tmp_path / "res"
+    with atomic_output_dir(out) as tmp:
+        (tmp / "a.txt").write_text("1")
+    assert (out / "a.txt").read_text() == "1"
+    with atomic_output_dir(out) as tmp:
+        (tmp / "b.txt").write_text("2")
+    assert sorted(p.name for p in out.iterdir()) == ["b.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["res"]
+
+
+def test_failure_keeps_the_previous_results(tmp_path):
+    out = tmp_path / "res"
+    with atomic_output_dir(out) as tmp:
+        (tmp / "a.txt").write_text("old")
+    with pytest.raises(RuntimeError), atomic_output_dir(out) as tmp:
+        (tmp / "a.txt").write_text("half")
+        raise RuntimeError("boom")
+    assert (out / "a.txt").read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["res"]
+
+
+def test_leftover_of_a_killed_run_is_removed(tmp_path):
+    out = tmp_path / "res"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    stale = tmp_path / f".res.partial-{pid}-abc"
+    stale.mkdir()
+    (stale / "half.txt").write_text("x")
+    alive = tmp_path / f".res.partial-{os.getpid()}-def"  # a run still going: kept
+    alive.mkdir()
+    assert remove_stale_partials(out) == [stale]
+    assert not stale.exists() and alive.exists()
+
+
+def test_safe_child_refuses_escapes(tmp_path):
+    assert safe_child(tmp_path, "a/b.txt") == (tmp_path / "a" / "b.txt").resolve()
+    for bad in ("../x", "/etc/passwd", "a/../../x"):
+        with pytest.raises(SigmaslamError):
+            safe_child(tmp_path, bad)
