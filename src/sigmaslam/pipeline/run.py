@@ -10,6 +10,8 @@ dataset.
 
 from __future__ import annotations
 
+import json
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
@@ -40,6 +42,43 @@ class ScanPlanes:
     read_seconds: float = 0.0
 
 
+class DecisionLog:
+    """An append-only log of JSON rows kept in an anonymous temporary file, not in memory.
+
+    Iterating reads the rows back in order; the file disappears with the object.
+    """
+
+    def __init__(self, rows: Iterable[dict] = ()):
+        self._file = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
+        self._n = 0
+        for row in rows:
+            self.append(row)
+
+    def append(self, row: dict) -> None:
+        self._file.write(json.dumps(row) + "\n")
+        self._n += 1
+
+    def extend(self, rows: Iterable[dict]) -> None:
+        for row in rows:
+            self.append(row)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self):
+        self._file.flush()
+        pos = self._file.tell()
+        self._file.seek(0)
+        try:
+            lines = self._file.read().splitlines()
+        finally:
+            self._file.seek(pos)
+        return (json.loads(line) for line in lines)
+
+    def __getitem__(self, i: int) -> dict:
+        return list(self)[i]
+
+
 @dataclass
 class RunResult:
     """Everything one planar SLAM run produced (written to a folder by ``write_run``).
@@ -51,7 +90,9 @@ class RunResult:
         odometry: ``(T, 4, 4)`` the ``.pose`` estimates (odometry only).
         ground_truth: ``(T, 4, 4)`` or None.
         landmarks: id → (plane ``[n_W, d_W]``, 4×4 covariance); plane_map: their extents.
-        decisions: the association log, one dict per measured plane (with its scan).
+        decisions: the association log, one dict per measured plane (with its scan), spooled to
+            a temporary file as the run goes (a :class:`DecisionLog`: iterable, ``len``), so a long
+            run's memory does not grow with it.
         timings: per-scan seconds: read, extract, predict, associate, update, augment, filter.
         metrics: filled by :func:`sigmaslam.pipeline.metrics.planar_metrics` when truth exists.
         constraints: per scan, the pose directions its matched planes constrain
@@ -70,7 +111,7 @@ class RunResult:
     ground_truth: Array | None
     landmarks: dict
     plane_map: PlaneMap
-    decisions: list[dict]
+    decisions: DecisionLog
     timings: dict[str, Array]
     metrics: dict = field(default_factory=dict)
     wall_seconds: float = 0.0
@@ -154,6 +195,7 @@ def run_planar_slam(
     slam: PlanarSlam | None = None
     prev_pose = None
     records, rows = [], []
+    decisions = DecisionLog()
     for k, item in enumerate(sequence):
         if slam is None:
             slam = PlanarSlam(settings, item.odometry_pose)
@@ -164,10 +206,12 @@ def run_planar_slam(
         rec = slam.step(u, item.planes, item.index)
         rec.timings["extract"] = item.extract_seconds
         rec.timings["read"] = item.read_seconds
-        records.append(rec)
-        rows.append((item.index, item.timestamp, item.odometry_pose))
         for d in rec.decisions:
             d["scan"] = item.index
+        decisions.extend(rec.decisions)
+        rec.decisions = []  # spooled to disk: a long run's memory must not grow with its log
+        records.append(rec)
+        rows.append((item.index, item.timestamp, item.odometry_pose))
         if progress is not None:
             progress(filter_name, k + 1, total)
     wall = time.perf_counter() - wall0
@@ -195,7 +239,7 @@ def run_planar_slam(
         ground_truth=truth,
         landmarks=slam.landmarks(),
         plane_map=slam.map,
-        decisions=[d for r in records for d in r.decisions],
+        decisions=decisions,
         timings={key: np.array([r.timings.get(key, np.nan) for r in records]) for key in keys},
         wall_seconds=wall,
         constraints=[r.constraints for r in records if r.constraints is not None],
