@@ -147,12 +147,12 @@ def test_stress_filter_core_ill_conditioned(rule_name):
 # 2D SLAM: bicycle + range-bearing, headings and bearings at ±π
 # --------------------------------------------------------------------------------------------
 
-def _slam2d_run(rule_name: str, steps: int, seed: int,
-                batch: int | None = None) -> tuple[Tally, CovarianceHealth]:
+def _slam2d_run(rule_name: str, steps: int, seed: int, batch: int | None = None,
+                mode: str = "partial") -> tuple[Tally, CovarianceHealth]:
     rng = np.random.default_rng(seed)
     rule = make_rule(rule_name, rng=np.random.default_rng(seed + 1))
     obs = RangeBearing()
-    engine = SlamEngine(rule, Bicycle(), obs, RangeBearingInverse(), mode="partial")
+    engine = SlamEngine(rule, Bicycle(), obs, RangeBearingInverse(), mode=mode)
     x0 = np.array([0.0, 0.0, math.pi - 1e-12])
     P0 = ill_conditioned(rng, 3, 1e12, scale=1e-2)
     lead = () if batch is None else (batch,)
@@ -215,6 +215,15 @@ def test_ekf_update_indefinite_innovation_covariance():
     update(Linearization(), x, P, lambda X: X, np.zeros(2), R, health=health)
     assert np.isfinite(P).all()
     assert health.repairs == 1 and health.by_operation == {"innovation": 1}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rule_name", RULE_NAMES)
+def test_stress_slam2d_full_state_mode(rule_name):
+    """The paper's literal formulation: the rule on the whole state at every step."""
+    tally, health = _slam2d_run(rule_name, steps=300, seed=13, mode="full")
+    _report(f"slam2d-full/{rule_name}", tally, health)
+    assert tally.steps >= 600
 
 
 @pytest.mark.slow
