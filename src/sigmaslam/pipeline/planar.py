@@ -6,6 +6,7 @@
     z, R = measurements(planes)                               # eq 31 measurement and its noise
     association = associate(state, planes, z, R)              # χ² gate + extent test + Hungarian
     state = update(state, association.matches, z, R)          # eqs 24-25, then ‖n‖ = 1 restored
+    constraints(association, P⁻)                              # pose directions the matches constrain
     state = augment(state, association.new, z, R)             # eq 26 with eq 32
     map.merge / map.add                                       # eq 33: centroid, scatter, hull
 
@@ -139,7 +140,8 @@ class SlamSettings:
 
 @dataclass
 class StepRecord:
-    """What one scan did: the vehicle estimate, the decisions and the time each part took."""
+    """What one scan did: the vehicle estimate, the decisions, the time each part took and the pose
+    directions its matched planes constrained (:class:`~sigmaslam.pipeline.constraints.ScanConstraints`)."""
 
     scan: int
     x_vehicle: Array
