@@ -18,7 +18,7 @@ def test_success_renames_and_replaces(tmp_path):
     assert (out / "a.txt").read_text() == "1"
     with atomic_output_dir(out) as tmp:
         (tmp / "b.txt").write_text("2")
-    assert sorted(p.name for p in out.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".sigmaslam-output", "b.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["res"]
 
 
@@ -52,3 +52,19 @@ def test_safe_child_refuses_escapes(tmp_path):
     for bad in ("../x", "/etc/passwd", "a/../../x"):
         with pytest.raises(SigmaslamError):
             safe_child(tmp_path, bad)
+
+
+def test_only_results_or_empty_folders_are_replaced(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with atomic_output_dir(empty) as tmp:
+        (tmp / "r.txt").write_text("1")
+    assert (empty / ".sigmaslam-output").is_file()
+    with atomic_output_dir(empty) as tmp:  # an earlier result: replaced
+        (tmp / "r.txt").write_text("2")
+    assert (empty / "r.txt").read_text() == "2"
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("keep")
+    with pytest.raises(SigmaslamError, match="not a folder"), atomic_output_dir(a_file):
+        pass
+    assert a_file.read_text() == "keep"

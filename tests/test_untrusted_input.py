@@ -211,19 +211,14 @@ def test_out_symlink_is_replaced_and_its_target_untouched(tmp_path):
     assert not link.is_symlink() and (link / "result.txt").read_text() == "new"
 
 
-@pytest.mark.xfail(strict=True, reason="outputs.atomic_output_dir replaces whatever folder --out names, "
-                   "so `--out .` or `--out ~/data` deletes that folder's files once the run succeeds; "
-                   "it should refuse a non-empty folder that is not a sigmaslam result")
 def test_out_naming_a_folder_of_user_files_is_refused(tmp_path):
     user = tmp_path / "my-data"
     user.mkdir()
     (user / "notes.txt").write_text("not a result folder")
-    try:
-        with atomic_output_dir(user) as tmp:
-            (tmp / "result.txt").write_text("new")
-    except SigmaslamError:
-        pass
+    with pytest.raises(SigmaslamError, match="refusing to replace"), atomic_output_dir(user) as tmp:
+        (tmp / "result.txt").write_text("new")
     assert (user / "notes.txt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["my-data"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -295,10 +290,9 @@ def test_report_of_a_missing_or_forged_folder_is_a_user_error(tmp_path):
     assert os.fspath(forged) in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, reason="`sigmaslam run DATA --out DATA` replaces the dataset folder by the "
-                   "results: the scans are deleted (outputs.atomic_output_dir replaces any folder)")
 def test_run_with_out_equal_to_the_dataset_keeps_the_scans(tmp_path):
     dataset = tmp_path / "data"
     _write_dataset(dataset, n=2)
     status, err = _cli(["run", str(dataset), "--out", str(dataset), "--filter", "ekf", "--no-figures"])
     assert (dataset / "scan000.3d").is_file(), f"the dataset is gone (status {status}: {err.strip()})"
+    assert status == 2 and "refusing to replace" in err and err.count("\n") == 1

@@ -16,6 +16,9 @@ from pathlib import Path
 
 from .errors import SigmaslamError
 
+#: written into every result folder; only an empty folder or one carrying it is ever replaced
+MARKER = ".sigmaslam-output"
+
 
 def _pid_alive(pid: int) -> bool:
     try:
@@ -39,14 +42,31 @@ def remove_stale_partials(out: Path) -> list[Path]:
     return removed
 
 
+def check_replaceable(out: str | os.PathLike[str]) -> None:
+    """Raise unless ``out`` is absent, an empty folder, or an earlier sigmaslam result folder."""
+    out = Path(out)
+    if out.is_symlink() or not out.exists():
+        return  # replacing a link never touches what it points to
+    if not out.is_dir():
+        raise SigmaslamError(f"{out}: exists and is not a folder; choose another output path")
+    if (out / MARKER).is_file() or not any(out.iterdir()):
+        return
+    raise SigmaslamError(
+        f"{out}: refusing to replace a folder that is not a sigmaslam result (no {MARKER} in it); "
+        "choose a new output folder")
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success.
 
     The temporary folder is named ``.NAME.partial-PID-…``; leftovers of killed runs (dead PID) are
-    removed when the next run starts.
+    removed when the next run starts. An existing ``out`` is replaced only if it is an empty folder
+    or an earlier result (it holds the :data:`MARKER` file every result folder gets): ``--out`` naming
+    a dataset or any folder of the user's files is refused before anything runs.
     """
     out = Path(out).absolute()
+    check_replaceable(out)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -56,6 +76,9 @@ def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=parent))
     try:
         yield tmp
+        (tmp / MARKER).write_text("written by sigmaslam; this folder may be replaced by a new run\n",
+                                  encoding="utf-8")
+        check_replaceable(out)  # the folder may have appeared while the run went on
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
