@@ -105,3 +105,24 @@ def test_an_odometry_slip_is_recovered_instead_of_remapping_the_world(loop):
     assert sum(d["kind"] == "match" for d in at) >= 3
     assert r.metrics["position_error"]["max"] < 0.3
     assert len(r.landmarks) <= 21
+
+
+def test_consistency_and_repairs_are_reported(loop, tmp_path):
+    """NIS per scan with its χ² band and the covariance repairs go into run.json; a filter told its
+    measurements are far more precise than they are is flagged as diverging, a sane one is not."""
+    from dataclasses import replace
+
+    from sigmaslam.pipeline.planar import NoiseSettings
+
+    seq, truth = loop
+    sane = run_planar_slam(seq, "rspkf", ground_truth=truth)
+    assert not sane.consistency["diverged"]
+    assert sane.covariance_health["checks"] > 0
+    overconfident = SlamSettings(noise=replace(NoiseSettings(), measurement_inflation=0.02, normal_floor=1e-5,
+                                               distance_floor=1e-4, level_normal_floor=1e-5))
+    bad = run_planar_slam(seq, "ekf", settings=overconfident, ground_truth=truth)
+    assert bad.consistency["diverged"] and bad.consistency["diverged_steps"]
+    write_run(bad, tmp_path / "bad", figures=False)
+    info = json.loads((tmp_path / "bad" / "run.json").read_text())
+    assert info["consistency"]["diverged"] and info["summary"]["diverged"]
+    assert "covariance_repairs" in info["summary"]

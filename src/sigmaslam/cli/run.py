@@ -90,6 +90,7 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
             click.echo(constraints_line(r))
+            click.echo(consistency_line(r))
     else:
         with bar:
             result = run_planar_slam(scans, settings.filter, settings=settings, max_scans=max_scans,
@@ -102,7 +103,23 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
                        f"{m['rotation_error']['mean_deg']:.2f} deg "
                        f"(odometry only: max {m['odometry_position_error']['max']:.3f} m)")
         click.echo(constraints_line(result))
+        click.echo(consistency_line(result))
     click.echo(f"results in {out}")
+
+
+def consistency_line(result) -> str:
+    """One console line: NIS against its χ² band, divergence (if any) and covariance repairs."""
+    from ..pipeline.constraints import scan_ranges
+
+    c, h = result.consistency, result.covariance_health
+    if not c:
+        return f"{result.filter}: no consistency record"
+    frac = c.get("fraction_outside")
+    text = (f"{result.filter}: NIS above its 95% bound in "
+            f"{'–' if frac is None else f'{100 * frac:.0f}%'} of the scans with updates")
+    if c["diverged"]:
+        text += f"; DIVERGING (NIS persistently too large) at scans {scan_ranges(c['diverged_steps'])}"
+    return text + f"; {h.get('repairs', 0)} covariance repairs in {h.get('checks', 0)} checks"
 
 
 def constraints_line(result) -> str:

@@ -83,6 +83,12 @@ def summary(result) -> dict:
             "odometry_position_mean_m": m["odometry_position_error"]["mean"],
             "nees_mean": m["nees"]["time_average"],
         })
+    if result.consistency:
+        row.update(diverged=result.consistency["diverged"],
+                   diverged_scans=result.consistency["diverged_steps"],
+                   nis_fraction_outside=result.consistency["fraction_outside"])
+    if result.covariance_health:
+        row["covariance_repairs"] = result.covariance_health["repairs"]
     if result.constraints:
         c = constraint_summary(result.constraints)
         row.update(n_underconstrained=c["n_underconstrained"],
@@ -111,6 +117,8 @@ def write_run_files(result, folder: Path, figures: bool = True) -> None:
                                 "settings": result.settings, "summary": summary(result),
                                 "wall_seconds": result.wall_seconds,
                                 "constraints_summary": constraint_summary(result.constraints),
+                                "consistency": result.consistency,
+                                "covariance_health": result.covariance_health,
                                 "constraints": [c.to_dict() for c in result.constraints]})
     if result.metrics:
         _json(folder / "metrics.json", result.metrics)

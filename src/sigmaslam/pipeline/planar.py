@@ -153,6 +153,8 @@ class StepRecord:
     decisions: list[dict]
     timings: dict[str, float]
     constraints: ScanConstraints | None = None
+    nis: float = float("nan")
+    nis_dof: int = 0
 
 
 def make_rule_for(settings: SlamSettings):
@@ -199,7 +201,7 @@ class PlanarSlam:
         t2 = time.perf_counter()
         nv = self.state.vehicle_size
         P_prior = self.state.P[:nv, :nv].copy()
-        self.update(association, z, R)                                                  # eqs 24-25
+        nis, nis_dof = self.update(association, z, R)                                   # eqs 24-25
         t3 = time.perf_counter()
         constraints = self.constraints(association, P_prior, scan_index, anchor=odometry is None)
         new_ids = self.augment(association, z, R)                                     # eqs 26, 32
@@ -219,7 +221,7 @@ class PlanarSlam:
             decisions.append(row)
         return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
                           len(planes), len(association.matches), len(new_ids),
-                          len(self.state.landmark_ids), decisions, t, constraints)
+                          len(self.state.landmark_ids), decisions, t, constraints, nis, nis_dof)
 
     # ----------------------------------------------------------------- the parts
     def lost(self, association: Association) -> bool:
@@ -274,13 +276,15 @@ class PlanarSlam:
         return associate_planes(self.state.x[:nv], planes, z, R, ids, lm, zhat, C, self.map,
                                 self.settings.association)
 
-    def update(self, association: Association, z: Array, R: Array) -> None:
-        """Eqs 24-25 for the matched planes, then the unit-norm constraint on those landmarks."""
+    def update(self, association: Association, z: Array, R: Array) -> tuple[float, int]:
+        """Eqs 24-25 for the matched planes, then the unit-norm constraint on those landmarks.
+        Returns the scan's NIS (summed over its updates) and its degrees of freedom."""
         if not association.matches:
-            return
+            return float("nan"), 0
         meas = [i for i, _ in association.matches]
         ids = [lid for _, lid in association.matches]
-        self.state, _ = self.engine.update(self.state, ids, z[meas], R[meas])  # + unit norm (constrain)
+        self.state, records = self.engine.update(self.state, ids, z[meas], R[meas])  # + unit norm
+        return float(sum(r.nis for r in records)), int(sum(r.innovation.shape[-1] for r in records))
 
     def constraints(self, association: Association, P_prior: Array, scan: int,
                     anchor: bool = False) -> ScanConstraints:

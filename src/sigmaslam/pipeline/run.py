@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from ..eval.consistency import nis_consistency
 from ..geometry import state_to_pose
 from ..slam.plane_map import PlaneMap
 from ..slam.planes import odometry_increment
@@ -97,6 +98,9 @@ class RunResult:
         metrics: filled by :func:`sigmaslam.pipeline.metrics.planar_metrics` when truth exists.
         constraints: per scan, the pose directions its matched planes constrain
             (:class:`~sigmaslam.pipeline.constraints.ScanConstraints`).
+        consistency: NIS per scan against its χ² band and the scans flagged as diverging
+            (:func:`sigmaslam.eval.consistency.nis_consistency`).
+        covariance_health: the covariance repairs the filter needed (checks, repairs, by operation).
     """
 
     filter: str
@@ -116,6 +120,8 @@ class RunResult:
     metrics: dict = field(default_factory=dict)
     wall_seconds: float = 0.0
     constraints: list = field(default_factory=list)
+    consistency: dict = field(default_factory=dict)
+    covariance_health: dict = field(default_factory=dict)
 
 
 def _strip(planes: list) -> list:
@@ -243,6 +249,9 @@ def run_planar_slam(
         timings={key: np.array([r.timings.get(key, np.nan) for r in records]) for key in keys},
         wall_seconds=wall,
         constraints=[r.constraints for r in records if r.constraints is not None],
+        consistency=nis_consistency([r.nis for r in records], [r.nis_dof for r in records]).as_dict(
+            steps=[r[0] for r in rows]),
+        covariance_health=slam.engine.health.as_dict(),
     )
     result.timings["n_landmarks"] = np.array([r.n_landmarks for r in records], dtype=float)
     result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
