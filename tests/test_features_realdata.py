@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from shared_data import indoor_scans
 from sigmaslam.datasets.uos import UosDataset
 from sigmaslam.features.extract import PlaneExtractor
 
 
 def _indoor() -> Path | None:
-    root = Path(os.environ.get("SIGMASLAM_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-    folder = root / "data" / "3dtk-indoor"
-    return folder if (folder / "scan000.3d").is_file() else None
+    return indoor_scans()
 
 
 pytestmark = [

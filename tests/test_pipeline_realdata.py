@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from shared_data import indoor_scans
 from sigmaslam.cli.main import main
 from sigmaslam.datasets.uos import UosDataset
 from sigmaslam.pipeline import run_filters
 
 
 def _indoor() -> Path | None:
-    root = Path(os.environ.get("SIGMASLAM_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-    folder = root / "data" / "3dtk-indoor"
-    return folder if (folder / "scan000.3d").is_file() else None
+    return indoor_scans()
 
 
 pytestmark = [

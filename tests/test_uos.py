@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from shared_data import shared_root
 from sigmaslam.datasets.grid import detect_grid
 from sigmaslam.datasets.uos import (
     UosDataset,
@@ -22,13 +22,7 @@ from sigmaslam.datasets.uos import (
 from sigmaslam.errors import InputError, ParameterError
 from sigmaslam.geometry import make_pose, rot_z, rpy_to_matrix
 
-
-def _shared() -> Path:
-    env = os.environ.get("SIGMASLAM_SHARED")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
-
-
-REAL = _shared() / "data" / "3dtk-indoor"
+REAL = shared_root() / "data" / "3dtk-indoor"
 
 
 def test_known_point_converts_to_metres_right_handed(tmp_path):

@@ -91,6 +91,23 @@ def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def json_safe(value):
+    """``value`` ready for strict JSON: NaN and ±inf become ``None``, numpy scalars and arrays become
+    Python numbers and lists, tuples become lists (recursively)."""
+    import math
+
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {(k if isinstance(k, str | int | float | bool) else str(k)): json_safe(v)
+                for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        return json_safe(value.tolist())
+    return value
+
+
 def safe_child(root: str | os.PathLike[str], name: str) -> Path:
     """Return ``root/name``, refusing names that would escape ``root`` (``..``, absolute paths)."""
     root_p = Path(root).resolve()

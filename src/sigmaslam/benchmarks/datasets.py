@@ -17,19 +17,11 @@ from __future__ import annotations
 import os
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-
-def _best_of(fn: Callable[[], object], repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+from .timing import best_of
 
 
 def _table(title: str, header: str, rows: list[tuple[str, float]], baseline: str, unit: str = "ms") -> str:
@@ -60,11 +52,11 @@ def _reading(tmp: Path, repeat: int) -> str:
         rng = np.random.default_rng(0)
         write_points(path, rng.uniform(-15, 15, (81360, 3)), decimals=4)
     rows = [
-        ("sigmaslam read_points (+ grid detection)", _best_of(lambda: read_points(path), repeat)),
+        ("sigmaslam read_points (+ grid detection)", best_of(lambda: read_points(path), repeat)),
         ("sigmaslam read_points (grid_shape=None)",
-         _best_of(lambda: read_points(path, grid_shape=None), repeat)),
-        ("np.loadtxt + conversion", _best_of(lambda: points_from_uos(np.loadtxt(path)), repeat)),
-        ("np.genfromtxt + conversion", _best_of(lambda: points_from_uos(np.genfromtxt(path)), repeat)),
+         best_of(lambda: read_points(path, grid_shape=None), repeat)),
+        ("np.loadtxt + conversion", best_of(lambda: points_from_uos(np.loadtxt(path)), repeat)),
+        ("np.genfromtxt + conversion", best_of(lambda: points_from_uos(np.genfromtxt(path)), repeat)),
     ]
     return _table(f"Reading an 81,360-line uos scan ({source})", "reader", rows, "np.loadtxt + conversion")
 
@@ -85,9 +77,9 @@ def _writing(tmp: Path, repeat: int) -> str:
         f.write_text(("%.1f %.1f %.1f\n" * len(cm)) % tuple(cm.ravel().tolist()))
 
     rows = [
-        ("sigmaslam format_fixed (0.1 mm)", _best_of(lambda: f.write_bytes(format_fixed(cm, 1)), repeat)),
-        ("np.savetxt('%.1f')", _best_of(lambda: np.savetxt(f, cm, fmt="%.1f"), repeat)),
-        ("Python % formatting", _best_of(percent, repeat)),
+        ("sigmaslam format_fixed (0.1 mm)", best_of(lambda: f.write_bytes(format_fixed(cm, 1)), repeat)),
+        ("np.savetxt('%.1f')", best_of(lambda: np.savetxt(f, cm, fmt="%.1f"), repeat)),
+        ("Python % formatting", best_of(percent, repeat)),
     ]
     return _table(f"Writing a {len(cm):,}-line campus scan", "writer", rows, "np.savetxt('%.1f')")
 
@@ -107,8 +99,8 @@ def _raycasting(repeat: int) -> str:
             g = RayGrid(scanner.sweeps, scanner.elevations, T[:3, :3]) if grid else None
             cast_rays(world.scene, T[:3, 3], scanner.directions @ T[:3, :3].T, scanner.max_range, g)
 
-    rows = [("scanner-grid candidates", _best_of(lambda: run(True), repeat) / len(poses)),
-            ("all ray/primitive pairs", _best_of(lambda: run(False), repeat) / len(poses))]
+    rows = [("scanner-grid candidates", best_of(lambda: run(True), repeat) / len(poses)),
+            ("all ray/primitive pairs", best_of(lambda: run(False), repeat) / len(poses))]
     n = scanner.sweeps * scanner.beams
     return _table(f"Ray casting one campus scan ({n:,} rays, {len(world.clutter)} clutter objects, per scan)",
                   "candidate search", rows, "all ray/primitive pairs")

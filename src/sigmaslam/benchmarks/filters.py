@@ -7,13 +7,11 @@ Every number is a ratio of two timings taken in the same process, one after the 
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
 import numpy as np
 
 from ..filter import predict, update
 from ..gaussian import Cubature, Linearization, StochasticIntegration, Unscented
+from .timing import best_of
 
 DT = 0.1
 
@@ -28,16 +26,6 @@ def observation(X: np.ndarray) -> np.ndarray:
     r = np.hypot(X[..., 0], X[..., 1])[..., None]
     b = np.arctan2(X[..., 1], X[..., 0])[..., None]
     return np.concatenate([r, b, X[..., 2:3], X[..., -1:]], axis=-1)
-
-
-def _best_of(fn: Callable[[], object], repeat: int, number: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / number)
-    return best
 
 
 def _problem(n: int, seed: int = 0):
@@ -82,7 +70,7 @@ def transform_table(sizes, repeat: int, number: int) -> str:
     rows = ["| n | " + " | ".join(f"{k} (µs)" for k in _rules()) + " | rspkf / ukf |", "|---" * 6 + "|"]
     for n in sizes:
         m, P = _problem(n)
-        t = {name: _best_of(_transform_call(r, m, P), repeat, number) for name, r in _rules().items()}
+        t = {name: best_of(_transform_call(r, m, P), repeat, number) for name, r in _rules().items()}
         rows.append(f"| {n} | " + " | ".join(f"{1e6 * v:.0f}" for v in t.values())
                     + f" | {t['rspkf'] / t['ukf']:.2f} |")
     return "\n".join(rows)
@@ -103,12 +91,12 @@ def step_table(sizes, repeat: int, number: int) -> str:
         Q = 0.01 * np.eye(n)
         z = observation(m0) + 0.01
         ukf, rsp = Unscented(kappa=1.0), StochasticIntegration(rng=np.random.default_rng(1))
-        t_ours = _best_of(_step_call(ukf, m0, P0, Q, z, R), repeat, number)
-        t_rsp = _best_of(_step_call(rsp, m0, P0, Q, z, R), repeat, number)
+        t_ours = best_of(_step_call(ukf, m0, P0, Q, z, R), repeat, number)
+        t_rsp = best_of(_step_call(rsp, m0, P0, Q, z, R), repeat, number)
         if UnscentedKalmanFilter is not None:
             pts = MerweScaledSigmaPoints(n, alpha=1.0, beta=0.0, kappa=1.0)
             peer = UnscentedKalmanFilter(n, k, DT, observation, lambda x, dt: process(x), pts)
-            t_peer = _best_of(_filterpy_call(peer, m0, P0, Q, z, R), repeat, max(1, number // 2))
+            t_peer = best_of(_filterpy_call(peer, m0, P0, Q, z, R), repeat, max(1, number // 2))
             rows.append(f"| {n} | {1e6 * t_ours:.0f} | {1e6 * t_peer:.0f} | {t_peer / t_ours:.1f}× | "
                         f"{1e6 * t_rsp:.0f} | {t_rsp / t_ours:.2f} |")
         else:
@@ -124,8 +112,8 @@ def batch_table(n: int, B: int, repeat: int) -> str:
     rows = [f"| rule | {B} single calls (ms) | one batched call (ms) | ratio |", "|---|---|---|---|"]
     for name, rule in _rules().items():
         single = _transform_call(rule, m, P)
-        t_single = _best_of(lambda single=single: [single() for _ in range(B)], repeat, 1)
-        t_batch = _best_of(_transform_call(rule, mb, Pb), repeat, 1)
+        t_single = best_of(lambda single=single: [single() for _ in range(B)], repeat, 1)
+        t_batch = best_of(_transform_call(rule, mb, Pb), repeat, 1)
         rows.append(f"| {name} | {1e3 * t_single:.2f} | {1e3 * t_batch:.2f} | {t_single / t_batch:.0f}× |")
     return "\n".join(rows)
 

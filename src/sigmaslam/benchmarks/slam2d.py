@@ -11,8 +11,6 @@ Every number is the best of a few repeats; ratios are of timings taken in the sa
 from __future__ import annotations
 
 import itertools
-import time
-from collections.abc import Callable
 
 import numpy as np
 
@@ -20,19 +18,10 @@ from ..gaussian import make_rule
 from ..slam.engine import SlamEngine
 from ..slam.models2d import Bicycle, RangeBearing, RangeBearingInverse
 from ..slam.state import SlamState
+from .timing import best_of
 
 R = np.diag([1.0, np.radians(1.0) ** 2])
 Q = np.diag([1.0, np.radians(1.0) ** 2])
-
-
-def _best_of(fn: Callable[[], object], repeat: int, number: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / number)
-    return best
 
 
 def slam_state(n_landmarks: int, seed: int = 0) -> SlamState:
@@ -78,7 +67,7 @@ def time_update(rule_name: str, mode: str, n_landmarks: int, repeat: int, number
     def step() -> None:
         engine.update(state, [lid], z, R)
 
-    return _best_of(step, repeat, number)
+    return best_of(step, repeat, number)
 
 
 def time_predict(rule_name: str, mode: str, n_landmarks: int, repeat: int, number: int) -> float:
@@ -90,7 +79,7 @@ def time_predict(rule_name: str, mode: str, n_landmarks: int, repeat: int, numbe
     def step() -> None:
         engine.predict(state, u, Q)
 
-    return _best_of(step, repeat, number)
+    return best_of(step, repeat, number)
 
 
 def _fmt(sec: float) -> str:

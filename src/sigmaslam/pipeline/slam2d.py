@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from ..datasets.log2d import Log2D
 from ..errors import ParameterError
+from ..outputs import json_safe
 
 Array = NDArray[np.float64]
 
@@ -394,16 +395,5 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
     return Path(out)
 
 
-def _finite(data):
-    """``data`` with NaN/inf floats replaced by ``None`` (strict JSON)."""
-    if isinstance(data, float):
-        return data if math.isfinite(data) else None
-    if isinstance(data, dict):
-        return {k: _finite(v) for k, v in data.items()}
-    if isinstance(data, list | tuple):
-        return [_finite(v) for v in data]
-    return data
-
-
 def _dump(path: Path, data) -> None:
-    path.write_text(json.dumps(_finite(data), indent=1) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(json_safe(data), indent=1) + "\n", encoding="utf-8")

@@ -18,7 +18,6 @@ Written (atomically): ``RUN_DIR/reference/`` with ``trajectory.tum`` (batch, fil
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -27,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError, ParameterError
-from ..outputs import atomic_output_dir
+from ..outputs import atomic_output_dir, json_safe
 from .evaluate import error_ratios, pose2_errors, pose_errors
 from .smoother import SmoothingResult, gtsam_module, solve_2d, solve_planar
 
@@ -89,18 +88,6 @@ def gtsam_version() -> str:
         return version("gtsam")
     except PackageNotFoundError:  # pragma: no cover - a source build
         return "unknown"
-
-
-def _finite(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.floating | np.integer):
-        return _finite(obj.item())
-    return obj
 
 
 def _solve_block(result: SmoothingResult, n_poses: int) -> dict:
@@ -225,7 +212,7 @@ def planar_reference(
         ta["batch"].update(pose_errors(true_res.poses, truth))
         ta["ratio_filter_to_batch"] = error_ratios(summary["filter_errors"], ta["batch"])
         summary["true_association"] = ta
-    summary = _finite(summary)
+    summary = json_safe(summary)
 
     def planes_json(res: SmoothingResult, association: str) -> dict:
         return {"frame": "dataset world frame, metres; planes n·x + d = 0", "association": association,
@@ -292,7 +279,7 @@ def log2d_reference(
             block["isam2"].update(pose2_errors(isam.poses[idx], log.truth_pose))
             block["isam2"]["online"] = pose2_errors(isam.online_poses[idx], log.truth_pose)
     summary[f"{association}_association"] = block
-    summary = _finite(summary)
+    summary = json_safe(summary)
     with atomic_output_dir(run_dir / "reference") as tmp:
         write_tum_planar(tmp / "trajectory.tum", times, batch.poses[1:])
         if isam is not None:

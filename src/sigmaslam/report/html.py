@@ -19,6 +19,8 @@ from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 
+from ..outputs import json_safe
+
 __all__ = ["Figure", "Report", "TableRow", "render_report", "safe_json", "write_report"]
 
 
@@ -94,23 +96,11 @@ def safe_json(data) -> str:
     The escapes are JSON string escapes, so ``JSON.parse`` returns the original strings. NaN and
     infinities become ``null``.
     """
-    text = json.dumps(_finite(data), separators=(",", ":"), ensure_ascii=False)
+    text = json.dumps(json_safe(data), separators=(",", ":"), ensure_ascii=False)
     for ch, esc in (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"),
                     ("\u2028", "\\u2028"), ("\u2029", "\\u2029")):
         text = text.replace(ch, esc)
     return text
-
-
-def _finite(data):
-    if isinstance(data, float):
-        return data if math.isfinite(data) else None
-    if isinstance(data, dict):
-        return {str(k): _finite(v) for k, v in data.items()}
-    if isinstance(data, list | tuple):
-        return [_finite(v) for v in data]
-    if hasattr(data, "tolist"):
-        return _finite(data.tolist())
-    return data
 
 
 def _e(value) -> str:

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, require
+from ..outputs import json_safe
 from .config import SimConfig
 from .maps import SimMap
 from .montecarlo import ASSOCIATIONS, MODES, ChunkResult, ChunkTask, merge_chunks, plan_chunks, run_chunk
@@ -273,17 +274,6 @@ def add_crlb(settings: StudySettings, path: TruePath, results: dict[str, ChunkRe
     return bound
 
 
-def _json_safe(value):
-    """``value`` with NaN and ±inf replaced by ``None`` (strict JSON, readable by any tool)."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def write_study(
     folder: Path, settings: StudySettings, path: TruePath, results: dict[str, ChunkResult], summary: dict,
     figures: bool = True, bound=None,
@@ -304,7 +294,7 @@ def write_study(
     doc = {"settings": settings.describe(), "steps": path.n_steps,
            "observations": len(path.observation_steps), "route_completed": path.completed, **summary}
     p = folder / "summary.json"
-    p.write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    p.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     written.append(p)
     rows = _per_run_rows(results)
     p = folder / "runs.csv"
