@@ -68,3 +68,32 @@ def test_only_results_or_empty_folders_are_replaced(tmp_path):
     with pytest.raises(SigmaslamError, match="not a folder"), atomic_output_dir(a_file):
         pass
     assert a_file.read_text() == "keep"
+
+
+def test_a_run_never_replaces_a_dataset_and_vice_versa(tmp_path):
+    data = tmp_path / "campus"
+    with atomic_output_dir(data, kind="dataset") as tmp:
+        (tmp / "scan000.3d").write_text("1 2 3\n")
+    with pytest.raises(SigmaslamError, match="sigmaslam dataset folder"), atomic_output_dir(data):
+        pass
+    assert (data / "scan000.3d").is_file()
+    with atomic_output_dir(data, kind="dataset") as tmp:  # regenerating a dataset is fine
+        (tmp / "scan000.3d").write_text("4 5 6\n")
+    res = tmp_path / "res"
+    with atomic_output_dir(res) as tmp:
+        (tmp / "a.txt").write_text("1")
+    with pytest.raises(SigmaslamError, match="sigmaslam result folder"):
+        with atomic_output_dir(res, kind="dataset"):
+            pass
+
+
+def test_cli_refuses_a_dataset_as_out_before_any_work(tmp_path, capsys):
+    from sigmaslam.cli.main import main
+
+    data = tmp_path / "campus"
+    with atomic_output_dir(data, kind="dataset") as tmp:
+        (tmp / "scan000.3d").write_text("not even a valid scan\n")
+    assert main(["run", str(data), "--out", str(data), "--filter", "ekf"]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to replace" in err and "dataset folder" in err and err.count("\n") == 1
+    assert (data / "scan000.3d").read_text() == "not even a valid scan\n"

@@ -16,8 +16,10 @@ from pathlib import Path
 
 from .errors import SigmaslamError
 
-#: written into every result folder; only an empty folder or one carrying it is ever replaced
+#: written into every folder sigmaslam writes, naming its kind ("result" or "dataset"); only an
+#: empty folder or one of the same kind is ever replaced
 MARKER = ".sigmaslam-output"
+KINDS = ("result", "dataset")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -42,22 +44,31 @@ def remove_stale_partials(out: Path) -> list[Path]:
     return removed
 
 
-def check_replaceable(out: str | os.PathLike[str]) -> None:
-    """Raise unless ``out`` is absent, an empty folder, or an earlier sigmaslam result folder."""
+def _marker_kind(folder: Path) -> str | None:
+    try:
+        first = (folder / MARKER).read_text(encoding="utf-8").split(maxsplit=1)
+    except OSError:
+        return None
+    return first[0] if first and first[0] in KINDS else "result"
+
+
+def check_replaceable(out: str | os.PathLike[str], kind: str = "result") -> None:
+    """Raise unless ``out`` is absent, an empty folder, or an earlier sigmaslam folder of ``kind``
+    (a run never replaces a dataset — not even a generated one — nor any folder of the user's)."""
     out = Path(out)
     if out.is_symlink() or not out.exists():
         return  # replacing a link never touches what it points to
     if not out.is_dir():
         raise SigmaslamError(f"{out}: exists and is not a folder; choose another output path")
-    if (out / MARKER).is_file() or not any(out.iterdir()):
+    found = _marker_kind(out)
+    if found == kind or (found is None and not any(out.iterdir())):
         return
-    raise SigmaslamError(
-        f"{out}: refusing to replace a folder that is not a sigmaslam result (no {MARKER} in it); "
-        "choose a new output folder")
+    what = f"a sigmaslam {found} folder" if found else f"not a sigmaslam {kind} folder (no {MARKER} in it)"
+    raise SigmaslamError(f"{out}: refusing to replace it: it is {what}; choose a new output folder")
 
 
 @contextlib.contextmanager
-def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_output_dir(out: str | os.PathLike[str], kind: str = "result") -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success.
 
     The temporary folder is named ``.NAME.partial-PID-…``; leftovers of killed runs (dead PID) are
@@ -65,8 +76,10 @@ def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     or an earlier result (it holds the :data:`MARKER` file every result folder gets): ``--out`` naming
     a dataset or any folder of the user's files is refused before anything runs.
     """
+    if kind not in KINDS:
+        raise ValueError(f"unknown output kind {kind!r}")
     out = Path(out).absolute()
-    check_replaceable(out)
+    check_replaceable(out, kind)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -76,9 +89,9 @@ def atomic_output_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=parent))
     try:
         yield tmp
-        (tmp / MARKER).write_text("written by sigmaslam; this folder may be replaced by a new run\n",
+        (tmp / MARKER).write_text(f"{kind}\nwritten by sigmaslam; only a new {kind} replaces it\n",
                                   encoding="utf-8")
-        check_replaceable(out)  # the folder may have appeared while the run went on
+        check_replaceable(out, kind)  # the folder may have appeared while the run went on
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -44,6 +44,32 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: commands whose ``--out`` is a folder: checked before any work starts, so that a run never ends
+#: with "refusing to replace" after minutes of computation (see sigmaslam.outputs)
+OUT_FOLDER_KINDS: dict[str, str] = {"run": "result", "sim2d": "result", "slam2d": "result",
+                                    "demo": "result", "planes": "result", "synth": "dataset"}
+
+
+def _check_out_first(command: click.Command, kind: str) -> click.Command:
+    import functools
+
+    from ..outputs import check_replaceable
+
+    if getattr(command, "_out_checked", False) or command.callback is None:
+        return command
+    original = command.callback
+
+    @functools.wraps(original)
+    def checked(*args, **kwargs):
+        if kwargs.get("out") is not None:
+            check_replaceable(kwargs["out"], kind)
+        return original(*args, **kwargs)
+
+    command.callback = checked
+    command._out_checked = True
+    return command
+
+
 class LazyGroup(click.Group):
     """A click group that imports a subcommand's module only when the subcommand is used."""
 
@@ -54,7 +80,10 @@ class LazyGroup(click.Group):
         if cmd_name not in COMMANDS:
             return None
         module, attr, _ = COMMANDS[cmd_name]
-        return getattr(importlib.import_module(module), attr)
+        command = getattr(importlib.import_module(module), attr)
+        if cmd_name in OUT_FOLDER_KINDS:
+            command = _check_out_first(command, OUT_FOLDER_KINDS[cmd_name])
+        return command
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         rows = [(name, COMMANDS[name][2]) for name in self.list_commands(ctx)]

@@ -122,7 +122,7 @@ def generate_campus(out_dir: str | os.PathLike[str], n_scans: int = DEFAULT_SCAN
     numbers = list(range(n_scans))
     workers = min(2, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     chunks = np.array_split(np.arange(n_scans), -(-n_scans // SCANS_PER_TASK))
-    with atomic_output_dir(out_dir) as tmp:
+    with atomic_output_dir(out_dir, kind="dataset") as tmp:
         tasks = [(world, scanner, tmp, seed, [numbers[i] for i in c], truth[c], odo[c], labels)
                  for c in chunks if c.size]
         done = 0
