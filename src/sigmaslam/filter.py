@@ -97,12 +97,25 @@ def _indices(indices, n: int) -> NDArray[np.intp] | None:
     return None if s.size == n and np.array_equal(s, np.arange(n)) else s
 
 
-def _guard(cond: Array, op: str, health: CovarianceHealth | None) -> tuple[Array, Array]:
-    """Project a conditional (Schur-complement) covariance onto the PSD cone; return it and the change."""
-    fixed, bad = project_psd(cond)
-    if health is not None:
-        health.record(op, int(np.size(bad)), int(np.count_nonzero(bad)))
-    return fixed, fixed - symmetrize(cond)
+def _regress_and_guard(
+    rule: MomentRule, n_input: int, Pss: Array, Psy: Array, Pyy: Array, need_gain: bool, op: str,
+    health: CovarianceHealth | None,
+) -> tuple[Array | None, Array]:
+    """The regression gain ``P_ss⁻¹ P_sy`` (when needed) and ``P_yy`` made consistent with it.
+
+    For rules that can have negative weights the conditional covariance ``P_yy − P_ys P_ss⁻¹ P_sy``
+    (the noise part of the joint) is projected onto the PSD cone and the repair counted; ``P_yy``
+    is returned symmetrized either way.
+    """
+    guard = _needs_guard(rule, n_input)
+    gain = solve_psd(Pss, Psy) if (guard or need_gain) else None  # pseudo-inverse if P_ss singular
+    if guard:
+        cond = Pyy - np.swapaxes(Psy, -1, -2) @ gain
+        fixed, bad = project_psd(cond)
+        if health is not None:
+            health.record(op, int(np.size(bad)), int(np.count_nonzero(bad)))
+        Pyy = Pyy + (fixed - symmetrize(cond))
+    return gain, symmetrize(Pyy)
 
 
 def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
@@ -176,13 +189,8 @@ def predict(
     if normalize is not None:
         y = normalize(y)
 
-    guard = _needs_guard(rule, ns + (0 if u is None else u.shape[-1]))
-    if guard or s is not None:
-        gain = solve_psd(Pss, Psy)  # P_ss⁻¹ P_sy (pseudo-inverse where P_ss is singular)
-    if guard:
-        _, delta = _guard(Pyy - np.swapaxes(Psy, -1, -2) @ gain, "predict", health)
-        Pyy = Pyy + delta
-    Pyy = symmetrize(Pyy)
+    gain, Pyy = _regress_and_guard(rule, ns + (0 if u is None else u.shape[-1]), Pss, Psy, Pyy,
+                                   s is not None, "predict", health)
     if s is None:
         x[...] = y
         P[...] = Pyy
@@ -240,13 +248,8 @@ def update(
         raise ParameterError("measurement contains NaN or Inf")
     Rb = _broadcast_cov(R, k, lead, "measurement noise R")
 
-    guard = _needs_guard(rule, xs.shape[-1])
-    gain = solve_psd(Pss, Psz) if (guard or s is not None) else None  # P_ss⁻¹ P_sz = H_sᵀ
-    S = Pzz + Rb
-    if guard:
-        _, delta = _guard(S - np.swapaxes(Psz, -1, -2) @ gain, "update", health)
-        S = S + delta
-    S = symmetrize(S)
+    # gain = P_ss⁻¹ P_sz = H_sᵀ of the statistical linearization
+    gain, S = _regress_and_guard(rule, xs.shape[-1], Pss, Psz, Pzz + Rb, s is not None, "update", health)
     if s is None:
         Pxz = Psz
     else:
@@ -323,13 +326,7 @@ def augment_moments(
     res = rule.transform(g_a, np.concatenate([xs, z], axis=-1), block_diag(Pss, Rb), residual=residual)
     y, Pyy, Pay = res.mean, res.cov, res.cross
     Psy = Pay[..., :ns, :]
-    guard = _needs_guard(rule, ns + k)
-    if guard or s is not None:
-        gain = solve_psd(Pss, Psy)
-    if guard:
-        _, delta = _guard(Pyy - np.swapaxes(Psy, -1, -2) @ gain, "augment", health)
-        Pyy = Pyy + delta
-    Pyy = symmetrize(Pyy)
+    gain, Pyy = _regress_and_guard(rule, ns + k, Pss, Psy, Pyy, s is not None, "augment", health)
     if s is None:
         return y, Pyy, Psy
     Pxy = P[..., :, s] @ gain

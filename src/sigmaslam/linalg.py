@@ -107,9 +107,3 @@ def block_diag(A: Array, B: Array) -> Array:
     out[..., :na, :na] = A
     out[..., na:, na:] = B
     return out
-
-
-def log_det_psd(S: Array) -> Array:
-    """``log det S`` of positive definite ``S`` via its Cholesky factor."""
-    L = np.linalg.cholesky(S)
-    return 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
