@@ -1007,3 +1007,16 @@ def test_fuzz_organized_scan_grid(rows, cols, drop, far, seed):
             assert r * c == n and pts.valid.shape == (n,) and pts.valid.sum() == len(pts.points)
         if not drop and rows >= 2 and cols >= 8:
             assert pts.grid_shape == (rows, cols)  # an intact sweep grid is recognised
+
+
+def test_pcd_with_a_multi_count_coordinate_is_a_clear_error(tmp_path):
+    """Found by test_fuzz_pcd: COUNT 2 on x made the reader fail with a bare KeyError."""
+    from sigmaslam.datasets.pointfiles import read_point_file
+
+    header = ["VERSION 0.7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 2 1 1", "WIDTH 1",
+              "HEIGHT 1", "POINTS 1", "DATA ascii"]
+    f = tmp_path / "cloud.pcd"
+    f.write_text("\n".join(header) + "\n1 2 3 4\n")
+    with pytest.raises(InputError, match="COUNT 1") as err:
+        read_point_file(f)
+    assert str(f) in str(err.value)

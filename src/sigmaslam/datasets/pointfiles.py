@@ -177,6 +177,9 @@ def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
         raise InputError(path, f"PCD without x, y, z fields: {fields}")
     if not len(fields) == len(sizes) == len(types) == len(counts):
         raise InputError(path, "PCD header: FIELDS, SIZE, TYPE and COUNT differ in length")
+    multi = [f for f, c in zip(fields, counts) if f in ("x", "y", "z") and c != 1]
+    if multi:
+        raise InputError(path, f"PCD header: field(s) {', '.join(multi)} must have COUNT 1")
     if min(counts) < 1 or n < 0 or width < 0 or height < 0:
         raise InputError(path, "PCD header: COUNT must be >= 1, WIDTH, HEIGHT and POINTS >= 0")
     if sum(counts) > len(raw):  # each value takes at least one byte: a COUNT like 1e20 is no file
