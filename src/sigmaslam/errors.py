@@ -28,6 +28,9 @@ class InputError(SigmaslamError, ValueError):
             where = f"{where}:{line}"
         super().__init__(f"{where}: {message}" if where else message)
 
+    def __reduce__(self):  # pickles (an error raised in a worker process reaches the caller whole)
+        return type(self), (self.path, self.message, self.line)
+
 
 class ParameterError(SigmaslamError, ValueError):
     """A bad numerical quantity or setting (NaN, wrong shape, a covariance that is not PD, ...)."""
@@ -37,10 +40,14 @@ class MissingExtraError(SigmaslamError, ImportError):
     """An optional dependency is needed but not installed; the message names the extra."""
 
     def __init__(self, package: str, extra: str, purpose: str):
+        self._args = (package, extra, purpose)
         super().__init__(
             f"{purpose} needs the optional package '{package}': "
             f"install it with  pip install 'sigmaslam[{extra}]'"
         )
+
+    def __reduce__(self):
+        return type(self), self._args
 
 
 def require(module: str, extra: str, purpose: str):

@@ -60,8 +60,11 @@ def open_scans(path: Path):
 @click.option("--max-scans", type=int, default=None, help="Process only the first N scans.")
 @click.option("--n-max", type=int, default=10, show_default=True, help="RSPKF iterations N_max.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--workers", type=click.IntRange(min=0), default=None,
+              help="Processes reading and extracting the next scans while the filter runs "
+                   "(0: all in one process; default: one per CPU). Same results either way.")
 def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion: str, out: Path,
-        seed: int, max_scans: int | None, n_max: int, no_figures: bool) -> None:
+        seed: int, max_scans: int | None, n_max: int, no_figures: bool, workers: int | None) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
@@ -85,7 +88,7 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
                                  f"choose from {', '.join(FILTER_CHOICES)}")
         with bar:
             results = run_filters(scans, names, settings=settings, max_scans=max_scans, progress=progress,
-                                  description=description)
+                                  description=description, workers=workers)
         write_comparison(results, out, figures=not no_figures)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
@@ -94,7 +97,7 @@ def run(dataset: Path, filter_name: str, filters: str | None, mode: str, motion:
     else:
         with bar:
             result = run_planar_slam(scans, settings.filter, settings=settings, max_scans=max_scans,
-                                     progress=progress, description=description)
+                                     progress=progress, description=description, workers=workers)
         write_run(result, out, figures=not no_figures)
         if result.metrics:
             m = result.metrics

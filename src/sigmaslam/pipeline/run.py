@@ -10,6 +10,7 @@ dataset.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import tempfile
 import time
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import ParameterError, SigmaslamError
 from ..eval.consistency import nis_consistency
 from ..geometry import state_to_pose
 from ..slam.plane_map import PlaneMap
@@ -137,24 +139,64 @@ def default_extractor() -> Callable:
     return PlaneExtractor().extract
 
 
+def scan_planes(read: Callable, extractor: Callable) -> ScanPlanes:
+    """Read one scan (``read()``), extract its planes and reduce it to a :class:`ScanPlanes`,
+    timing both steps."""
+    t0 = time.perf_counter()
+    scan = read()
+    t1 = time.perf_counter()
+    planes = _strip(extractor(scan))
+    t2 = time.perf_counter()
+    return ScanPlanes(int(scan.index), float(scan.timestamp), np.asarray(scan.odometry_pose, float),
+                      planes, t2 - t1, t1 - t0)
+
+
+def _indexable(scans) -> bool:
+    return hasattr(scans, "__getitem__") and hasattr(scans, "__len__")
+
+
+def resolve_workers(scans, workers: int | None, max_scans: int | None = None) -> int:
+    """The worker processes :func:`extract_sequence` will use for ``scans``: ``workers`` itself
+    (0 = in-process), or with ``None`` one per usable CPU for a scan dataset (a
+    :class:`~sigmaslam.datasets.base.ScanDataset`) of at least three scans, else 0."""
+    from ..datasets.base import ScanDataset
+    from .stream import default_workers
+
+    if workers is not None:
+        if int(workers) < 0:
+            raise ParameterError(f"workers must be >= 0 (0 = read and extract in-process), got {workers}")
+        return int(workers) if _indexable(scans) else 0
+    if not isinstance(scans, ScanDataset):
+        return 0
+    return default_workers(_length(scans, max_scans))
+
+
 def extract_sequence(
-    scans: Iterable, extractor: Callable | None = None, max_scans: int | None = None
+    scans: Iterable, extractor: Callable | None = None, max_scans: int | None = None,
+    workers: int | None = 0,
 ) -> Iterator[ScanPlanes]:
-    """Stream ``ScanPlanes`` from scans: each scan is read, its planes extracted, then dropped."""
+    """Stream ``ScanPlanes`` from scans: each scan is read, its planes extracted, then dropped.
+
+    With ``workers`` > 0 (and indexable ``scans``) that many processes read and extract the next
+    scans while the caller consumes the current one (:mod:`sigmaslam.pipeline.stream`); the
+    records are the same, in the same order. ``None`` chooses (:func:`resolve_workers`).
+    """
     extractor = extractor or default_extractor()
+    n_workers = resolve_workers(scans, workers, max_scans)
+    if n_workers > 0:
+        from .stream import parallel_planes
+
+        n = _length(scans, max_scans)
+        yield from parallel_planes(scans, extractor, n, n_workers)
+        return
     it = iter(scans)
     k = 0
     while max_scans is None or k < max_scans:
-        t0 = time.perf_counter()
         try:
-            scan = next(it)
+            item = scan_planes(lambda: next(it), extractor)
         except StopIteration:
             return
-        t1 = time.perf_counter()
-        planes = _strip(extractor(scan))
-        t2 = time.perf_counter()
-        yield ScanPlanes(int(scan.index), float(scan.timestamp), np.asarray(scan.odometry_pose, float),
-                         planes, t2 - t1, t1 - t0)
+        yield item
         k += 1
 
 
@@ -179,15 +221,16 @@ def run_planar_slam(
     ground_truth: Array | None = None,
     progress: Progress | None = None,
     description: str = "",
+    workers: int | None = None,
 ) -> RunResult:
     """Planar SLAM with rule ``filter_name`` over ``dataset`` (scans, or a list of :class:`ScanPlanes`).
 
     The trajectory starts at the first scan's ``.pose`` and stays in the dataset's world frame.
     ``ground_truth`` defaults to the dataset's own (``dataset.ground_truth``) when it has one; with
-    truth the result's ``metrics`` are filled in.
+    truth the result's ``metrics`` are filled in. ``workers`` processes read and extract the next
+    scans while this one filters (0: all in-process; None: one per CPU for a scan dataset, see
+    :func:`resolve_workers`); the result is the same either way.
     """
-    from .metrics import planar_metrics
-
     settings = replace(settings or SlamSettings(), filter=filter_name)
     if ground_truth is None:
         ground_truth = dataset_ground_truth(dataset)
@@ -195,8 +238,21 @@ def run_planar_slam(
         sequence: Iterable[ScanPlanes] = dataset[:max_scans] if max_scans else dataset
         total: int | None = len(sequence)
     else:
-        sequence = extract_sequence(dataset, extractor, max_scans)
+        sequence = extract_sequence(dataset, extractor, max_scans, workers)
         total = _length(dataset, max_scans)
+    stream = iter(sequence)
+    try:
+        return _run(stream, settings, ground_truth, progress, description, filter_name, total)
+    finally:  # a generator's close stops its worker processes on every exit (errors, Ctrl-C)
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+
+
+def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: Array | None,
+         progress: Progress | None, description: str, filter_name: str, total: int | None) -> RunResult:
+    from .metrics import planar_metrics
+
     wall0 = time.perf_counter()
     slam: PlanarSlam | None = None
     prev_pose = None
@@ -222,8 +278,6 @@ def run_planar_slam(
             progress(filter_name, k + 1, total)
     wall = time.perf_counter() - wall0
     if slam is None:
-        from ..errors import SigmaslamError
-
         raise SigmaslamError(f"{description or 'dataset'}: no scans to process")
     x = np.array([r.x_vehicle for r in records])
     keys = sorted({key for r in records for key in r.timings})
@@ -270,14 +324,16 @@ def _length(dataset, max_scans: int | None) -> int | None:
 
 
 def extract_all(dataset, extractor: Callable | None = None, max_scans: int | None = None,
-                progress: Progress | None = None) -> list[ScanPlanes]:
-    """Extract every scan's planes once (a list of small :class:`ScanPlanes`, no points kept)."""
+                progress: Progress | None = None, workers: int | None = None) -> list[ScanPlanes]:
+    """Extract every scan's planes once (a list of small :class:`ScanPlanes`, no points kept),
+    with ``workers`` processes as in :func:`extract_sequence` (None: one per CPU)."""
     total = _length(dataset, max_scans)
     out = []
-    for k, item in enumerate(extract_sequence(dataset, extractor, max_scans)):
-        out.append(item)
-        if progress is not None:
-            progress("extract", k + 1, total)
+    with contextlib.closing(extract_sequence(dataset, extractor, max_scans, workers)) as stream:
+        for k, item in enumerate(stream):
+            out.append(item)
+            if progress is not None:
+                progress("extract", k + 1, total)
     return out
 
 
@@ -291,16 +347,18 @@ def run_filters(
     ground_truth: Array | None = None,
     progress: Progress | None = None,
     description: str = "",
+    workers: int | None = None,
 ) -> list[RunResult]:
     """Run several filters on the same planes: extraction once, then one run per filter.
 
     Each result's ``wall_seconds`` includes the shared extraction time, so ``scans_per_second`` is
-    end to end for every filter.
+    end to end for every filter. ``workers``: processes for the extraction (see
+    :func:`extract_sequence`).
     """
     if ground_truth is None:
         ground_truth = dataset_ground_truth(dataset)
     t0 = time.perf_counter()
-    sequence = extract_all(dataset, extractor, max_scans, progress)
+    sequence = extract_all(dataset, extractor, max_scans, progress, workers)
     t_extract = time.perf_counter() - t0
     results = []
     for name in filters:
