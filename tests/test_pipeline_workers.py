@@ -80,9 +80,9 @@ def test_a_bad_scan_file_in_a_worker_is_the_same_one_line_error(tmp_path, campus
     ds = UosDataset(folder)
     errors = []
     for workers in (0, 2):
-        done = []
+        done: list[int] = []
         with pytest.raises(InputError) as info:
-            run_planar_slam(ds, "ekf", workers=workers, progress=lambda s, k, n: done.append(k))
+            run_planar_slam(ds, "ekf", workers=workers, progress=lambda s, k, n, done=done: done.append(k))
         errors.append(str(info.value))
         assert done == [1, 2, 3]  # the scans before the bad one were filtered, in order
         assert info.value.line == 42 and "\n" not in str(info.value)
@@ -110,7 +110,8 @@ def test_workers_of_a_killed_run_exit_by_themselves(campus, tmp_path):
 
         def progress(stage, done, total):
             if done == 2:
-                open({str(pids)!r}, "w").write(" ".join(str(p.pid) for p in multiprocessing.active_children()))
+                children = multiprocessing.active_children()
+                open({str(pids)!r}, "w").write(" ".join(str(p.pid) for p in children))
                 os.kill(os.getpid(), signal.SIGKILL)
 
         run_planar_slam(UosDataset({str(campus)!r}), "ekf", workers=2, progress=progress)
