@@ -7,6 +7,9 @@ import pytest
 from sigmaslam.filter import CovarianceHealth, augment, predict, update
 from sigmaslam.gaussian import Cubature, Linearization, StochasticIntegration, Unscented
 
+#: every test runs with the compiled kernels and with the numpy reference
+pytestmark = pytest.mark.usefixtures("backend")
+
 
 def rules():
     return [Linearization(), Unscented(), Unscented(alpha=0.7, beta=2.0, kappa=1.0), Cubature(),

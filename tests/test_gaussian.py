@@ -14,6 +14,9 @@ from sigmaslam.gaussian import (
 from sigmaslam.gaussian.stochastic import standard_error, stochastic_unit_points
 from sigmaslam.geometry import wrap_angle
 
+#: every test runs with the compiled kernels and with the numpy reference
+pytestmark = pytest.mark.usefixtures("backend")
+
 
 def random_gaussian(rng, n):
     L = rng.standard_normal((n, n))

@@ -30,6 +30,9 @@ from sigmaslam.slam.planes import (
 )
 from sigmaslam.slam.state import SlamState
 
+#: every test runs with the compiled kernels and with the numpy reference
+pytestmark = pytest.mark.usefixtures("backend")
+
 #: PSD tolerance: smallest eigenvalue ≥ −PSD_RTOL · largest |eigenvalue| (round-off of a 1e12 condition)
 PSD_RTOL = 1e-9
 #: symmetry tolerance relative to the largest entry

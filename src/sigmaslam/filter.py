@@ -32,11 +32,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from . import compiled
 from .errors import ParameterError
+from .gaussian import Cubature, Linearization, StochasticIntegration, Unscented
 from .gaussian.base import MomentRule, Residual, TransformResult
 from .linalg import block_diag, clip_eigenvalues, project_psd, solve_psd, symmetrize
 
 Array = NDArray[np.float64]
+#: ``joseph="auto"`` switches to the Joseph form above this condition number of ``S``
+JOSEPH_CONDITION = 1e8
+LOG_2PI = float(np.log(2.0 * np.pi))
+SYMMETRIC_RULES = (Linearization, Unscented, Cubature, StochasticIntegration)
 
 
 @dataclass
@@ -108,14 +114,43 @@ def _regress_and_guard(
     is returned symmetrized either way.
     """
     guard = _needs_guard(rule, n_input)
+    small = Pss.ndim == 2 and max(Pss.shape[0], Pyy.shape[0]) <= compiled.MAX_DIMENSION
+    if guard and compiled.AVAILABLE and small:
+        ok, gain, Pyy_out, repaired = compiled.regression_guard(
+            np.ascontiguousarray(Pss), np.ascontiguousarray(Psy), np.ascontiguousarray(Pyy))
+        if ok:
+            if health is not None:
+                health.record(op, 1, int(repaired))
+            return gain, Pyy_out
     gain = solve_psd(Pss, Psy) if (guard or need_gain) else None  # pseudo-inverse if P_ss singular
     if guard:
         cond = Pyy - np.swapaxes(Psy, -1, -2) @ gain
         fixed, bad = project_psd(cond)
         if health is not None:
             health.record(op, int(np.size(bad)), int(np.count_nonzero(bad)))
-        Pyy = Pyy + (fixed - symmetrize(cond))
-    return gain, symmetrize(Pyy)
+        return gain, symmetrize(Pyy + (fixed - symmetrize(cond)))
+    return gain, Pyy if _returns_symmetric(rule) else symmetrize(Pyy)
+
+
+def _measurement(z: Array, lead: tuple[int, ...], k: int) -> Array:
+    z = np.asarray(z, dtype=float)
+    if z.shape != (*lead, k):
+        z = np.broadcast_to(z, (*lead, k))
+    if not np.isfinite(z).all():
+        raise ParameterError("measurement contains NaN or Inf")
+    return z
+
+
+def _add_noise(C: Array, noise: Array, lead: tuple[int, ...], name: str) -> Array:
+    """``sym(C + noise)`` for a rule's covariance ``C (…, k, k)`` and a noise covariance, validated."""
+    k = C.shape[-1]
+    if (compiled.AVAILABLE and not lead and type(noise) is np.ndarray and noise.shape == (k, k)
+            and noise.dtype == np.float64 and k <= compiled.MAX_DIMENSION):
+        out, finite = compiled.symmetric_sum(C, noise)
+        if not finite:
+            raise ParameterError(f"{name} contains NaN or Inf")
+        return out
+    return symmetrize(C + _broadcast_cov(noise, k, lead, name))
 
 
 def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
@@ -125,6 +160,11 @@ def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
     if not np.isfinite(C).all():
         raise ParameterError(f"{name} contains NaN or Inf")
     return C if C.shape[:-2] == lead else np.broadcast_to(C, (*lead, k, k))
+
+
+def _returns_symmetric(rule: MomentRule) -> bool:
+    """The built-in rules return exactly symmetric covariances (and the noise is added symmetrized)."""
+    return isinstance(rule, SYMMETRIC_RULES)
 
 
 def _needs_guard(rule: MomentRule, n: int) -> bool:
@@ -185,7 +225,7 @@ def predict(
         raise ParameterError(f"process model returned {y.shape[-1]} components for a sub-state of {ns}")
     Psy = Pay[..., :ns, :]
     if additive_noise is not None:
-        Pyy = Pyy + _broadcast_cov(additive_noise, ns, lead, "process noise")
+        Pyy = _add_noise(Pyy, additive_noise, lead, "process noise")
     if normalize is not None:
         y = normalize(y)
 
@@ -243,19 +283,24 @@ def update(
     res = rule.transform(h, xs, Pss, residual=residual)
     zhat, Pzz, Psz = res.mean, res.cov, res.cross
     k = zhat.shape[-1]
-    z = np.broadcast_to(np.asarray(z, dtype=float), (*lead, k))
-    if not np.all(np.isfinite(z)):
-        raise ParameterError("measurement contains NaN or Inf")
-    Rb = _broadcast_cov(R, k, lead, "measurement noise R")
+    z = _measurement(z, lead, k)
 
     # gain = P_ss⁻¹ P_sz = H_sᵀ of the statistical linearization
-    gain, S = _regress_and_guard(rule, xs.shape[-1], Pss, Psz, Pzz + Rb, s is not None, "update", health)
+    S = _add_noise(Pzz, R, lead, "measurement noise R")
+    gain, S = _regress_and_guard(rule, xs.shape[-1], Pss, Psz, S, s is not None, "update", health)
     if s is None:
         Pxz = Psz
     else:
         Pxz = P[..., :, s] @ gain
         Pxz[..., s, :] = Psz
     nu = residual(z, zhat) if residual is not None else z - zhat
+    if compiled.AVAILABLE and not batched and joseph is not True and x.dtype == P.dtype == np.float64:
+        status, nis, log_det = compiled.kalman_update(
+            x, P, np.ascontiguousarray(Pxz), S, np.ascontiguousarray(nu, dtype=float),
+            JOSEPH_CONDITION if joseph == "auto" else np.inf)
+        if status == compiled.UPDATE_OK:
+            loglik = -0.5 * (nis + log_det + k * LOG_2PI)
+            return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
@@ -272,20 +317,21 @@ def update(
     x += (W @ white[..., None])[..., 0]
     if joseph == "auto":
         diag = np.diagonal(L, axis1=-2, axis2=-1)
-        joseph = bool(np.any((diag.max(axis=-1) / diag.min(axis=-1)) ** 2 > 1e8))
+        joseph = bool(np.any((diag.max(axis=-1) / diag.min(axis=-1)) ** 2 > JOSEPH_CONDITION))
     if joseph:
         K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), np.swapaxes(W, -1, -2)), -1, -2)
         if gain is None:
             gain = solve_psd(Pss, Psz)
         AP = P - K @ np.swapaxes(Pxz, -1, -2)  # (I − K H) P, since P Hᵀ = P_xz
         APHt = (AP if s is None else AP[..., :, s]) @ gain  # (I − K H) P Hᵀ
+        Rb = _broadcast_cov(R, k, lead, "measurement noise R")
         P[...] = AP - APHt @ np.swapaxes(K, -1, -2) + K @ Rb @ np.swapaxes(K, -1, -2)
     else:
         P -= W @ np.swapaxes(W, -1, -2)
     P[...] = symmetrize(P)
     nis = np.sum(white**2, axis=-1)
     log_det = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
-    loglik = -0.5 * (nis + log_det + k * np.log(2.0 * np.pi))
+    loglik = -0.5 * (nis + log_det + k * LOG_2PI)
     if not batched:
         nis, loglik = float(nis), float(loglik)
     return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
@@ -314,10 +360,8 @@ def augment_moments(
     xs, Pss = (x, P) if s is None else _sub(x, P, s)
     ns = xs.shape[-1]
     lead = x.shape[:-1]
-    z = np.broadcast_to(np.asarray(z, dtype=float), (*lead, np.shape(z)[-1]))
-    if not np.all(np.isfinite(z)):
-        raise ParameterError("measurement contains NaN or Inf")
-    k = z.shape[-1]
+    k = np.shape(z)[-1]
+    z = _measurement(z, lead, k)
     Rb = _broadcast_cov(R, k, lead, "measurement noise R")
 
     def g_a(points: Array) -> Array:

@@ -7,8 +7,11 @@ Every number is a ratio of two timings taken in the same process, one after the 
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
+from .. import compiled
 from ..filter import predict, update
 from ..gaussian import Cubature, Linearization, StochasticIntegration, Unscented
 from .timing import best_of
@@ -84,24 +87,26 @@ def step_table(sizes, repeat: int, number: int) -> str:
         UnscentedKalmanFilter = None
     k = 4
     R = np.diag([0.1, 0.01, 0.1, 0.1])
-    rows = ["| n | ours UKF (µs) | filterpy UKF (µs) | speed-up | ours RSPKF (µs) | RSPKF / UKF |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| n | ours UKF (µs) | ours UKF, numpy only (µs) | filterpy UKF (µs) | speed-up | "
+            "ours RSPKF (µs) | RSPKF / UKF |", "|---|---|---|---|---|---|---|"]
     for n in sizes:
         m0, P0 = _problem(n)
         Q = 0.01 * np.eye(n)
         z = observation(m0) + 0.01
         ukf, rsp = Unscented(kappa=1.0), StochasticIntegration(rng=np.random.default_rng(1))
         t_ours = best_of(_step_call(ukf, m0, P0, Q, z, R), repeat, number)
+        with compiled.disabled():
+            t_numpy = best_of(_step_call(ukf, m0, P0, Q, z, R), repeat, number)
         t_rsp = best_of(_step_call(rsp, m0, P0, Q, z, R), repeat, number)
         if UnscentedKalmanFilter is not None:
             pts = MerweScaledSigmaPoints(n, alpha=1.0, beta=0.0, kappa=1.0)
             peer = UnscentedKalmanFilter(n, k, DT, observation, lambda x, dt: process(x), pts)
             t_peer = best_of(_filterpy_call(peer, m0, P0, Q, z, R), repeat, max(1, number // 2))
-            rows.append(f"| {n} | {1e6 * t_ours:.0f} | {1e6 * t_peer:.0f} | {t_peer / t_ours:.1f}× | "
-                        f"{1e6 * t_rsp:.0f} | {t_rsp / t_ours:.2f} |")
+            peer_cells = f"{1e6 * t_peer:.0f} | {t_peer / t_ours:.1f}×"
         else:
-            rows.append(f"| {n} | {1e6 * t_ours:.0f} | (filterpy not installed) | – | {1e6 * t_rsp:.0f} | "
-                        f"{t_rsp / t_ours:.2f} |")
+            peer_cells = "(filterpy not installed) | –"
+        rows.append(f"| {n} | {1e6 * t_ours:.0f} | {1e6 * t_numpy:.0f} | {peer_cells} | {1e6 * t_rsp:.0f} | "
+                    f"{t_rsp / t_ours:.2f} |")
     return "\n".join(rows)
 
 
@@ -109,12 +114,18 @@ def batch_table(n: int, B: int, repeat: int) -> str:
     """One batched call for B problems against B single calls."""
     m, P = _problem(n)
     mb, Pb = np.tile(m, (B, 1)), np.tile(P, (B, 1, 1))
-    rows = [f"| rule | {B} single calls (ms) | one batched call (ms) | ratio |", "|---|---|---|---|"]
+    rows = [f"| rule | {B} single calls (ms) | one batched call (ms) | ratio | {B} single calls, numpy "
+            "only (ms) | one batched call, numpy only (ms) | ratio, numpy only |",
+            "|---|---|---|---|---|---|---|"]
     for name, rule in _rules().items():
         single = _transform_call(rule, m, P)
-        t_single = best_of(lambda single=single: [single() for _ in range(B)], repeat, 1)
-        t_batch = best_of(_transform_call(rule, mb, Pb), repeat, 1)
-        rows.append(f"| {name} | {1e3 * t_single:.2f} | {1e3 * t_batch:.2f} | {t_single / t_batch:.0f}× |")
+        cells = []
+        for off in (False, True):
+            with compiled.disabled() if off else contextlib.nullcontext():
+                t_single = best_of(lambda single=single: [single() for _ in range(B)], repeat, 1)
+                t_batch = best_of(_transform_call(rule, mb, Pb), repeat, 1)
+            cells.append(f"{1e3 * t_single:.2f} | {1e3 * t_batch:.2f} | {t_single / t_batch:.0f}×")
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -123,6 +134,8 @@ def run(quick: bool = False) -> str:
     repeat, number = (3, 20) if quick else (7, 100)
     sizes = (3, 10, 30) if quick else (3, 10, 30, 100)
     parts = [
+        f"Backend: {compiled.describe()}.",
+        "",
         "### Filter core: `rule.transform` per rule and state dimension n (best of runs)",
         transform_table(sizes, repeat, number),
         "",

@@ -11,6 +11,7 @@ and weights ``w_i`` and reduce them as in eq 4. All arrays may carry a leading b
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -18,6 +19,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import compiled
 from ..errors import ParameterError
 from ..linalg import sqrt_psd
 
@@ -70,26 +72,38 @@ class MomentRule(Protocol):
     ) -> TransformResult: ...
 
 
-def check_inputs(m: Array, P: Array) -> tuple[Array, Array, bool]:
-    """Validate shapes and finiteness of ``(m, P)``; return float arrays and whether batched."""
+def check_shapes(m: Array, P: Array) -> tuple[Array, Array, bool]:
+    """Validate the shapes of ``(m, P)``; return float arrays and whether batched."""
     m = np.asarray(m, dtype=float)
     P = np.asarray(P, dtype=float)
     if m.ndim not in (1, 2) or P.shape != (*m.shape, m.shape[-1]):
         raise ParameterError(f"mean of shape {m.shape} and covariance of shape {P.shape} do not match")
+    return m, P, m.ndim == 2
+
+
+def check_inputs(m: Array, P: Array) -> tuple[Array, Array, bool]:
+    """Validate shapes and finiteness of ``(m, P)``; return float arrays and whether batched."""
+    m, P, batched = check_shapes(m, P)
     if not (np.isfinite(m).all() and np.isfinite(P).all()):
         raise ParameterError("mean or covariance contains NaN or Inf")
-    return m, P, m.ndim == 2
+    return m, P, batched
 
 
 def evaluate(f: Function, X: Array) -> Array:
     """Evaluate ``f`` once on all points ``X (..., N, n)``, reshaped to ``(B·N, n)``."""
     lead = X.shape[:-1]
-    Y = np.asarray(f(X.reshape(-1, X.shape[-1])), dtype=float)
+    if len(lead) == 1:
+        Y = f(X)
+    else:
+        Y = f(X.reshape(-1, X.shape[-1]))
+    if type(Y) is not np.ndarray or Y.dtype != np.float64:
+        Y = np.asarray(Y, dtype=float)
     if Y.ndim == 1:
         Y = Y[:, None]
-    if Y.shape[0] != int(np.prod(lead)):
-        raise ParameterError(f"model returned {Y.shape[0]} rows for {int(np.prod(lead))} points")
-    return Y.reshape(*lead, Y.shape[-1])
+    count = math.prod(lead)
+    if Y.ndim != 2 or Y.shape[0] != count:
+        raise ParameterError(f"model returned an array of shape {Y.shape} for {count} points")
+    return Y if len(lead) == 1 else Y.reshape(*lead, Y.shape[-1])
 
 
 def weighted_mean(Y: Array, w: Array, residual: Residual | None, mean: MeanFunction | None) -> Array:
@@ -113,15 +127,46 @@ def sigma_points(m: Array, S: Array, xi: Array) -> tuple[Array, Array]:
     return m[..., None, :] + dX, dX
 
 
+def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array]:
+    """Validated ``(m, P)`` (of shapes :func:`check_shapes` accepts) and the points
+    ``χ_i = m + S ξ_i``, ``S Sᵀ = P`` (eq 3), with their deviations.
+
+    When ``P`` (every member of a batch) is positive definite the compiled kernel does the
+    factorization and the points in one call; otherwise (a singular or indefinite ``P``, NaNs,
+    numba absent) numpy validates, falls back to an eigen-decomposition square root, or raises.
+    """
+    batched = m.ndim == 2
+    if compiled.AVAILABLE and m.shape[-1] <= compiled.MAX_DIMENSION:
+        if batched:
+            X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
+        else:
+            X, dX, ok = compiled.sigma_points(m, P, xi)
+        if ok:
+            return m, P, X, dX
+    m, P, _ = check_inputs(m, P)
+    X, dX = sigma_points(m, sqrt_psd(P), xi)
+    return m, P, X, dX
+
+
 def reduce_moments(
     dX: Array, Y: Array, wm: Array, wc: Array, residual: Residual | None, mean: MeanFunction | None
 ) -> tuple[Array, Array, Array]:
     """Eq 4: ``ȳ``, ``P_y`` and ``P_xy`` of evaluated points ``Y (…, N, k)`` with deviations ``dX``.
 
     Covariances are centred moments (``y_i − ȳ`` first); the cross-covariance uses
-    ``χ_i − m = S ξ_i`` exactly.
+    ``χ_i − m = S ξ_i`` exactly. A single problem is reduced by the compiled kernels when present.
     """
+    fast = compiled.AVAILABLE and Y.ndim in (2, 3) and Y.shape[-1] <= compiled.MAX_DIMENSION
+    if fast and Y.ndim == 3 and residual is None and mean is None:
+        return compiled.moments_batch(dX, np.ascontiguousarray(Y), wm.reshape(-1, wm.shape[-1]),
+                                      wc.reshape(-1, wc.shape[-1]))
+    fast = fast and Y.ndim == 2
+    if fast and residual is None and mean is None:
+        return compiled.moments(dX, np.ascontiguousarray(Y), wm, wc)
     y_mean = weighted_mean(Y, wm, residual, mean)
+    if fast:
+        dY = residual(Y, y_mean[None, :]) if residual is not None else Y - y_mean[None, :]
+        return (y_mean, *compiled.centred_moments(dX, np.ascontiguousarray(dY, dtype=float), wc))
     dY = residual(Y, y_mean[..., None, :]) if residual is not None else Y - y_mean[..., None, :]
     wdY = wc[..., :, None] * dY
     P_y = np.swapaxes(wdY, -1, -2) @ dY
@@ -155,8 +200,8 @@ class SigmaPointRule:
         mean: MeanFunction | None = None,
     ) -> TransformResult:
         """Moments of ``y = f(x)``, ``x ~ N(m, P)`` by eqs 3-4 (batched over a leading axis)."""
-        m, P, _ = check_inputs(m, P)
+        m, P, _ = check_shapes(m, P)
         xi, wm, wc = self.unit_points(m.shape[-1])
-        X, dX = sigma_points(m, sqrt_psd(P), xi)
+        m, P, X, dX = points_of(m, P, xi)
         y, Py, Pxy = reduce_moments(dX, evaluate(f, X), wm, wc, residual, mean)
         return TransformResult(y, Py, Pxy, 1, None, xi.shape[0])

@@ -20,18 +20,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import compiled
 from ..errors import ParameterError
-from ..linalg import sqrt_psd
 from .base import (
     Array,
     Function,
     MeanFunction,
     Residual,
     TransformResult,
-    check_inputs,
+    check_shapes,
     evaluate,
+    points_of,
     reduce_moments,
-    sigma_points,
 )
 
 
@@ -39,9 +39,13 @@ def haar_orthogonal(rng: np.random.Generator, shape: tuple[int, ...], n: int) ->
     """Haar-distributed random orthogonal matrices of shape ``(*shape, n, n)``.
 
     QR of a standard-normal matrix with the columns of Q multiplied by the signs of diag(R)
-    (without that correction the distribution is not uniform).
+    (without that correction the distribution is not uniform). For small n the compiled
+    Gram-Schmidt kernel computes the same Q (R's diagonal is positive by construction) faster than
+    LAPACK's QR; the draws, hence the matrices, are the same either way.
     """
     Z = rng.standard_normal((*shape, n, n))
+    if compiled.AVAILABLE and n <= compiled.MAX_HAAR_DIMENSION:
+        return compiled.gram_schmidt_q(Z.reshape(-1, n, n)).reshape(Z.shape)
     Q, R = np.linalg.qr(Z)
     signs = np.sign(np.diagonal(R, axis1=-2, axis2=-1))
     signs[signs == 0] = 1.0
@@ -125,18 +129,20 @@ class StochasticIntegration:
         mean: MeanFunction | None = None,
     ) -> TransformResult:
         """Moments of ``y = f(x)`` by stochastic integration (Algorithm 1, eqs 17-18)."""
-        m, P, batched = check_inputs(m, P)
+        m, P, batched = check_shapes(m, P)
         n, lead, N = m.shape[-1], m.shape[:-1], self.n_max
-        draws, rho2 = stochastic_unit_points(self.rng, (*lead, N), n)  # (…, N, 2n, n), (…, N)
-        w0 = 1.0 - n / rho2
-        wi = 1.0 / (2.0 * rho2)
-        xi = np.concatenate([np.zeros((*lead, 1, n)), draws.reshape(*lead, N * 2 * n, n)], axis=-2)
-        X, dX = sigma_points(m, sqrt_psd(P), xi)
+        fast = compiled.AVAILABLE and not batched and n <= compiled.MAX_HAAR_DIMENSION
+        xi, w0, wi = self._unit_set(lead, n, fast)
+        m, P, X, dX = points_of(m, P, xi)
         Y = evaluate(f, X)
 
         # Step 6 per draw, SR_d = w_0 g(m) + w_i Σ_i g(χ_{d,±i}), written as deviations from g(m).
         y0 = Y[..., :1, :]
         dev = residual(Y[..., 1:, :], y0) if residual is not None else Y[..., 1:, :] - y0
+        if fast and self.n_min is None:
+            _, w, error = compiled.draw_estimates(np.ascontiguousarray(dev, dtype=float), w0, wi)
+            y, Py, Pxy = reduce_moments(dX, Y, w, w, residual, mean)
+            return TransformResult(y, Py, Pxy, N, float(error), xi.shape[-2])
         SR = wi[..., None] * np.sum(dev.reshape(*lead, N, 2 * n, -1), axis=-2)  # (…, N, k)
         if self.n_min is None:  # fixed N_max: only V at N = N_max is needed
             n_used = np.full(lead, N)
@@ -157,6 +163,17 @@ class StochasticIntegration:
         if not batched:
             n_used, error = int(n_used), float(error)
         return TransformResult(y, Py, Pxy, n_used, error, xi.shape[-2])
+
+    def _unit_set(self, lead: tuple[int, ...], n: int, fast: bool) -> tuple[Array, Array, Array]:
+        """Stacked unit points ``(…, 1 + 2n·N, n)`` of ``N_max`` draws (centre first) and per-draw
+        weights ``w_0``, ``w_i`` ``(…, N)``; the compiled path makes the same draws."""
+        N = self.n_max
+        if fast:
+            Q = haar_orthogonal(self.rng, (N,), n)
+            return compiled.stochastic_points(Q, self.rng.chisquare(n + 2, size=N))
+        draws, rho2 = stochastic_unit_points(self.rng, (*lead, N), n)  # (…, N, 2n, n), (…, N)
+        xi = np.concatenate([np.zeros((*lead, 1, n)), draws.reshape(*lead, N * 2 * n, n)], axis=-2)
+        return xi, 1.0 - n / rho2, 1.0 / (2.0 * rho2)
 
     def __repr__(self) -> str:
         return f"StochasticIntegration(n_max={self.n_max}, n_min={self.n_min}, eps={self.eps})"
