@@ -221,3 +221,46 @@ def test_full_turn_grids_are_joined_across_their_seam():
     for sc, expected in ((full, (False, True)), (half, (False, False))):
         index = grid_index(len(sc.points), sc.grid_shape, sc.valid)
         assert wrapping_axes(sc.points, index) == expected
+
+
+def test_grid_edges_computed_on_the_grid_are_the_per_edge_ones():
+    """The vectorized step 3 of organized scans gives the same pairs, in the same order, as testing
+    every grid-adjacent pair (with and without wrapping seams)."""
+    from sigmaslam.features.extract import coplanar_edges, grid_coplanar_edges, planar_points, range_noise
+    from sigmaslam.features.neighbourhoods import GridMoments, grid_edges, grid_index, wrapping_axes
+
+    full = scan_scene(courtyard(), rows=40, cols=120, az_range=(-180.0, 180.0), seed=8)
+    params = PlaneParams()
+    index = grid_index(len(full.points), full.grid_shape, full.valid)
+    assert index.min() < 0  # some cells have no point
+    local = GridMoments(full.points, index).planes(params.window)
+    noise = range_noise(full.points, local, params, params.window**2)
+    sigma = noise.along(local.normal)
+    planar = planar_points(local, sigma, params)
+    assert wrapping_axes(full.points, index, noise.beam) == wrapping_axes(full.points, index) == (False, True)
+    for wrap in ((False, False), (True, False), (False, True), (True, True)):
+        fast = grid_coplanar_edges(full.points, local, planar, index, wrap, sigma, params)
+        slow = coplanar_edges(full.points, local, planar, *grid_edges(index, wrap), sigma, params)
+        assert len(slow[0]) > 1000
+        np.testing.assert_array_equal(fast[0], slow[0])
+        np.testing.assert_array_equal(fast[1], slow[1])
+
+
+def test_local_planes_match_a_direct_eigen_decomposition(court):
+    """Integral-image windows against an explicit PCA of the same window's points."""
+    from sigmaslam.features.neighbourhoods import GridMoments, grid_index, grid_neighbours_of
+
+    index = grid_index(len(court.points), court.grid_shape, court.valid)
+    moments = GridMoments(court.points, index)
+    ids = np.arange(0, len(court.points), 97)
+    for window in (3, 5, 9):
+        local = moments.planes(window, subset=ids)
+        table = grid_neighbours_of(index, ids, window, moments.where)
+        for k, row in enumerate(table):
+            q = court.points[row[row >= 0]]
+            w, V = np.linalg.eigh(np.cov(q.T, bias=True) * len(q))
+            assert local.count[k] == len(q)
+            np.testing.assert_allclose(local.mean[k], q.mean(axis=0), atol=1e-9)
+            np.testing.assert_allclose(local.eigenvalues[k], w, rtol=1e-6, atol=1e-9)
+            if w[1] > 10 * w[0] + 1e-9:
+                assert abs(abs(local.normal[k] @ V[:, 0]) - 1.0) < 1e-6
