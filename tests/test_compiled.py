@@ -42,12 +42,13 @@ def test_sigma_points_and_moments_equal_numpy():
     n, k = 4, 3
     m, P = rng.standard_normal(n), spd(rng, n)
     xi, wm, wc = Unscented(alpha=0.8, beta=2.0, kappa=1.0).unit_points(n)
-    X, dX, ok = compiled.sigma_points(m, P, xi)
-    assert ok
+    X, dX = np.empty(xi.shape), np.empty(xi.shape)
+    assert compiled.sigma_points(m, P, xi, X, dX)
     X_ref, dX_ref = sigma_points(m, np.linalg.cholesky(P), xi)
     np.testing.assert_allclose(X, X_ref, atol=1e-14)
     Y = np.sin(X[:, :k]) + X[:, 1:2] ** 2
-    y, Py, Pxy = compiled.moments(dX, Y, wm, wc)
+    y, Py, Pxy = np.empty(k), np.empty((k, k)), np.empty((n, k))
+    compiled.moments(dX, Y, wm, wc, y, Py, Pxy)
     y_ref = wm @ Y
     dY = Y - y_ref
     np.testing.assert_allclose(y, y_ref, atol=1e-14)
@@ -67,7 +68,8 @@ def test_batch_kernels_equal_single_ones():
     Y = np.cos(X) * X[..., :1]
     y, Py, Pxy = compiled.moments_batch(dX, Y, wm[None], wc[None])
     for b in range(B):
-        Xb, dXb, _ = compiled.sigma_points(m[b], P[b], xi)
+        Xb, dXb = np.empty(xi.shape), np.empty(xi.shape)
+        assert compiled.sigma_points(m[b], P[b], xi, Xb, dXb)
         np.testing.assert_allclose(X[b], Xb, atol=1e-14)
         yb, Pyb, Pxyb = reduce_moments(dXb, Y[b], wm, wc, None, None)
         np.testing.assert_allclose(y[b], yb, atol=1e-14)
@@ -85,7 +87,7 @@ def test_sigma_points_report_what_numpy_must_handle(bad):
     else:
         P[0, 2] = np.inf  # read by no Cholesky: the kernel checks it separately
     xi = Cubature().unit_points(3)[0]
-    assert not compiled.sigma_points(m, P, xi)[2]
+    assert not compiled.sigma_points(m, P, xi, np.empty(xi.shape), np.empty(xi.shape))
     assert not compiled.sigma_points_batch(m[None], P[None], xi[None])[2]
 
 
@@ -155,9 +157,10 @@ def test_draw_estimates_equal_the_numpy_error_estimate():
 
 def test_symmetric_sum_flags_a_non_finite_noise():
     A = np.array([[1.0, 2.0], [0.0, 1.0]])
-    C, finite = compiled.symmetric_sum(A, np.eye(2))
-    assert finite and np.array_equal(C, C.T) and C[0, 1] == 1.0
-    assert not compiled.symmetric_sum(A, np.array([[1.0, np.nan], [0.0, 1.0]]))[1]
+    C = np.empty((2, 2))
+    assert compiled.symmetric_sum(A, np.eye(2), C)
+    assert np.array_equal(C, C.T) and C[0, 1] == 1.0 and C[0, 0] == 2.0
+    assert not compiled.symmetric_sum(A, np.array([[1.0, np.nan], [0.0, 1.0]]), C)
 
 
 def _step(rule, n, residual_model=False):
