@@ -140,8 +140,7 @@ def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array
         if batched:
             X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
         else:
-            X, dX = np.empty(xi.shape), np.empty(xi.shape)
-            ok = compiled.sigma_points(m, P, xi, X, dX)
+            X, dX, ok = compiled.sigma_points(m, P, xi)
         if ok:
             return m, P, X, dX
     m, P, _ = check_inputs(m, P)
@@ -163,10 +162,7 @@ def reduce_moments(
                                       wc.reshape(-1, wc.shape[-1]))
     fast = fast and Y.ndim == 2
     if fast and residual is None and mean is None:
-        k, n = Y.shape[1], dX.shape[1]
-        y, P_y, P_xy = np.empty(k), np.empty((k, k)), np.empty((n, k))
-        compiled.moments(dX, np.ascontiguousarray(Y), wm, wc, y, P_y, P_xy)
-        return y, P_y, P_xy
+        return compiled.moments(dX, np.ascontiguousarray(Y), wm, wc)
     y_mean = weighted_mean(Y, wm, residual, mean)
     if fast:
         dY = residual(Y, y_mean[None, :]) if residual is not None else Y - y_mean[None, :]
