@@ -43,6 +43,8 @@ MAX_DIMENSION = 64
 #: largest n for which Gram-Schmidt beats LAPACK's QR for Haar matrices (measured, see benchmarks)
 MAX_HAAR_DIMENSION = 40
 
+#: below this many multiply-adds a product is computed in loops (a BLAS call costs more)
+_LOOP_PRODUCT = 4096
 #: :func:`kalman_update` status codes
 UPDATE_OK, UPDATE_NOT_PD, UPDATE_ILL_CONDITIONED, UPDATE_NOT_FINITE = 0, 1, 2, 3
 
@@ -79,9 +81,10 @@ def _cholesky_lower(A, L):  # pragma: no cover - compiled
 
 
 @_jit()
-def sigma_points(m, P, xi):  # pragma: no cover - compiled
-    """``(χ, S ξ, ok)``: points ``χ_i = m + S ξ_i`` (eq 3) with ``S`` the lower Cholesky factor of
-    ``P``; ``ok`` is False when ``P`` is not positive definite or ``m`` is not finite."""
+def sigma_points(m, P, xi, X, dX):  # pragma: no cover - compiled
+    """Points ``χ_i = m + S ξ_i`` (eq 3) into ``X`` and their deviations ``S ξ_i`` into ``dX``
+    (both ``(N, n)``), with ``S`` the lower Cholesky factor of ``P``. Returns False (outputs
+    undefined) when ``P`` is not positive definite or ``m`` or ``P`` is not finite."""
     n = m.shape[0]
     L = np.zeros((n, n))
     ok = _cholesky_lower(P, L)
@@ -90,14 +93,21 @@ def sigma_points(m, P, xi):  # pragma: no cover - compiled
         for j in range(i + 1, n):  # the factorization reads only the lower triangle
             ok = ok and np.isfinite(P[i, j])
     if not ok:
-        empty = np.zeros((0, n))
-        return empty, empty, False
-    dX = np.dot(xi, L.T)
-    return dX + m, dX, True
-
-
-#: below this many multiply-adds a product is computed in loops (a BLAS call costs more)
-_LOOP_PRODUCT = 4096
+        return False
+    N = xi.shape[0]
+    if N * n * n > _LOOP_PRODUCT:
+        dX[:, :] = np.dot(xi, L.T)
+    else:
+        for r in range(N):
+            for i in range(n):
+                s = 0.0
+                for p in range(i + 1):
+                    s += xi[r, p] * L[i, p]
+                dX[r, i] = s
+    for r in range(N):
+        for i in range(n):
+            X[r, i] = m[i] + dX[r, i]
+    return True
 
 
 @_jit()
@@ -130,16 +140,18 @@ def _symmetric_product(A, B):  # pragma: no cover - compiled
 
 
 @_jit()
-def moments(dX, Y, wm, wc):  # pragma: no cover - compiled
-    """Eq 4 for points ``Y (N, k)`` with deviations ``dX = χ − m``: ``ȳ = Σ wm_i y_i``,
-    ``P_y = Σ wc_i (y_i − ȳ)(y_i − ȳ)ᵀ`` (symmetric), ``P_xy = Σ wc_i (χ_i − m)(y_i − ȳ)ᵀ``."""
+def moments(dX, Y, wm, wc, y, P_y, P_xy):  # pragma: no cover - compiled
+    """Eq 4 for points ``Y (N, k)`` with deviations ``dX = χ − m``, into ``y``, ``P_y``, ``P_xy``:
+    ``ȳ = Σ wm_i y_i``, ``P_y = Σ wc_i (y_i − ȳ)(y_i − ȳ)ᵀ`` (symmetric),
+    ``P_xy = Σ wc_i (χ_i − m)(y_i − ȳ)ᵀ``."""
     N, k = Y.shape
-    y = np.zeros(k)
+    y[:] = 0.0
     for r in range(N):
         for j in range(k):
             y[j] += wm[r] * Y[r, j]
-    P_y, P_xy = centred_moments(dX, Y - y, wc)
-    return y, P_y, P_xy
+    Pc, Pxc = centred_moments(dX, Y - y, wc)
+    P_y[:, :] = Pc
+    P_xy[:, :] = Pxc
 
 
 @_jit()
@@ -151,10 +163,9 @@ def centred_moments(dX, dY, wc):  # pragma: no cover - compiled
 
 
 @_jit()
-def symmetric_sum(A, B):  # pragma: no cover - compiled
-    """``(A + Aᵀ + B + Bᵀ)/2`` and whether ``B`` (a noise covariance) is finite."""
+def symmetric_sum(A, B, C):  # pragma: no cover - compiled
+    """``C = (A + Aᵀ + B + Bᵀ)/2``; returns whether ``B`` (a noise covariance) is finite."""
     k = A.shape[0]
-    C = np.empty((k, k))
     finite = True
     for i in range(k):
         for j in range(i, k):
@@ -162,7 +173,7 @@ def symmetric_sum(A, B):  # pragma: no cover - compiled
             c = 0.5 * (A[i, j] + A[j, i] + B[i, j] + B[j, i])
             C[i, j] = c
             C[j, i] = c
-    return C, finite
+    return finite
 
 
 @_jit()
@@ -226,8 +237,10 @@ def kalman_update(x, P, Pxz, S, nu, max_condition):  # pragma: no cover - compil
 
 @_jit(fastmath=True)
 def gram_schmidt_q(Z):  # pragma: no cover - compiled
-    """``Q`` of ``Z = Q R`` with ``diag R > 0`` for each ``Z[b] (n, n)``, by modified Gram-Schmidt
-    with one re-orthogonalization ("twice is enough"), orthogonal to round-off.
+    """``Q`` of ``Z = Q R`` with ``diag R > 0`` for each ``Z[b] (n, n)``, by modified Gram-Schmidt,
+    orthogonal to round-off: a column is orthogonalized a second time when the first pass removed
+    more than half its norm (Kahan-Parlett "twice is enough"), where cancellation can lose
+    orthogonality.
 
     For standard-normal ``Z`` this is the Haar-distributed ``Q`` (the same matrix LAPACK's QR gives
     after its sign correction).
@@ -238,8 +251,10 @@ def gram_schmidt_q(Z):  # pragma: no cover - compiled
     v = np.empty(n)
     for b in range(B):
         for j in range(n):  # A's rows are the orthonormalized columns of Z[b]
+            before = 0.0
             for i in range(n):
                 v[i] = Z[b, i, j]
+                before += v[i] * v[i]
             for _ in range(2):
                 for p in range(j):
                     d = 0.0
@@ -247,9 +262,12 @@ def gram_schmidt_q(Z):  # pragma: no cover - compiled
                         d += A[p, i] * v[i]
                     for i in range(n):
                         v[i] -= d * A[p, i]
-            s = 0.0
-            for i in range(n):
-                s += v[i] * v[i]
+                s = 0.0
+                for i in range(n):
+                    s += v[i] * v[i]
+                if s > 0.25 * before:
+                    break
+                before = s
             s = np.sqrt(s)
             for i in range(n):
                 A[j, i] = v[i] / s

@@ -43,6 +43,7 @@ Array = NDArray[np.float64]
 JOSEPH_CONDITION = 1e8
 LOG_2PI = float(np.log(2.0 * np.pi))
 SYMMETRIC_RULES = (Linearization, Unscented, Cubature, StochasticIntegration)
+NEVER_INDEFINITE = (Linearization, Cubature)
 
 
 @dataclass
@@ -132,11 +133,11 @@ def _regress_and_guard(
     return gain, Pyy if _returns_symmetric(rule) else symmetrize(Pyy)
 
 
-def _measurement(z: Array, lead: tuple[int, ...], k: int) -> Array:
+def _measurement(z: Array, lead: tuple[int, ...], k: int, check: bool = True) -> Array:
     z = np.asarray(z, dtype=float)
     if z.shape != (*lead, k):
         z = np.broadcast_to(z, (*lead, k))
-    if not np.isfinite(z).all():
+    if check and not np.isfinite(z).all():
         raise ParameterError("measurement contains NaN or Inf")
     return z
 
@@ -146,8 +147,8 @@ def _add_noise(C: Array, noise: Array, lead: tuple[int, ...], name: str) -> Arra
     k = C.shape[-1]
     if (compiled.AVAILABLE and not lead and type(noise) is np.ndarray and noise.shape == (k, k)
             and noise.dtype == np.float64 and k <= compiled.MAX_DIMENSION):
-        out, finite = compiled.symmetric_sum(C, noise)
-        if not finite:
+        out = np.empty((k, k))
+        if not compiled.symmetric_sum(C, noise, out):
             raise ParameterError(f"{name} contains NaN or Inf")
         return out
     return symmetrize(C + _broadcast_cov(noise, k, lead, name))
@@ -169,6 +170,8 @@ def _returns_symmetric(rule: MomentRule) -> bool:
 
 def _needs_guard(rule: MomentRule, n: int) -> bool:
     """Whether the rule can return a joint covariance that is not PSD (negative weights)."""
+    if isinstance(rule, NEVER_INDEFINITE):
+        return False
     check = getattr(rule, "indefinite_possible", None)
     return True if check is None else bool(check(n))
 
@@ -283,7 +286,8 @@ def update(
     res = rule.transform(h, xs, Pss, residual=residual)
     zhat, Pzz, Psz = res.mean, res.cov, res.cross
     k = zhat.shape[-1]
-    z = _measurement(z, lead, k)
+    fast = compiled.AVAILABLE and not batched and joseph is not True and x.dtype == P.dtype == np.float64
+    z = _measurement(z, lead, k, check=not fast)  # the compiled update checks ν itself
 
     # gain = P_ss⁻¹ P_sz = H_sᵀ of the statistical linearization
     S = _add_noise(Pzz, R, lead, "measurement noise R")
@@ -294,13 +298,15 @@ def update(
         Pxz = P[..., :, s] @ gain
         Pxz[..., s, :] = Psz
     nu = residual(z, zhat) if residual is not None else z - zhat
-    if compiled.AVAILABLE and not batched and joseph is not True and x.dtype == P.dtype == np.float64:
+    if fast:
         status, nis, log_det = compiled.kalman_update(
             x, P, np.ascontiguousarray(Pxz), S, np.ascontiguousarray(nu, dtype=float),
             JOSEPH_CONDITION if joseph == "auto" else np.inf)
         if status == compiled.UPDATE_OK:
             loglik = -0.5 * (nis + log_det + k * LOG_2PI)
             return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
+        if status == compiled.UPDATE_NOT_FINITE:
+            _measurement(z, lead, k)  # raises for a NaN in z
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:

@@ -1,7 +1,10 @@
 """Whitespace-separated numeric text files, read fast, with errors that name the file and the line.
 
-The fast path hands the whole file to numpy's C parser. Only when that fails does a slow pass
-walk the lines to find the first bad one, so a malformed file costs time only when it is wrong.
+The fast path hands the whole file to numpy's C parser; files in the fixed-width layout that
+:func:`format_fixed` writes (the synthetic campus) are parsed faster still by
+:func:`parse_fixed_width`, vectorized over the whole file and exact. Only when both fail does a
+slow pass walk the lines to find the first bad one, so a malformed file costs time only when it
+is wrong.
 Lines starting with ``#`` (and trailing ``# ...`` comments) and blank lines are skipped anywhere;
 non-numeric lines are skipped only before the first numeric line (a header). Inside the data a
 non-numeric line or a line with the wrong number of values is an error.
@@ -58,6 +61,83 @@ def _header_lines(text: str) -> int:
     return count
 
 
+#: at most this many digits per number in the fixed-width fast path (an integer of 15 decimal
+#: digits is exact in a float64, so mantissa / 10^k is the correctly rounded value, as strtod's)
+_MAX_DIGITS = 15
+
+
+def parse_fixed_width(text: str) -> NDArray[np.float64] | None:
+    """The table of a file whose lines all have one fixed-width layout, or None for any other file.
+
+    The layout is that of :func:`format_fixed` (and of many scanner exports): lines of equal
+    length, each number right-aligned in its field with an optional ``-``, digits, a decimal point
+    in the same column on every line and the same number of decimals, fields separated by spaces.
+    The values are exactly those of ``float(token)``. Anything else (comments, exponents, ragged
+    columns, a header, a malformed line) returns None, and the caller parses the file generally.
+    Vectorized over the whole file: the first line fixes each column's role, every line is checked
+    against it with byte comparisons, and the digits are summed with their powers of ten.
+    """
+    first = text.find("\n")
+    if first <= 0 or not text.isascii():
+        return None
+    width = first + 1
+    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+    if raw.size % width:
+        return None
+    n = raw.size // width
+    value = raw - np.uint8(48)
+    digit, space, minus, dot = value < 10, raw == 32, raw == 45, raw == 46
+    # the roles of the columns, from the first line: field f spans [starts[f], ends[f]], its point at
+    # dots[f]; it ends before the first space after its point (or at the end of the line)
+    dots = np.flatnonzero(dot[:width - 1])
+    if dots.size == 0:
+        return None
+    ends = []
+    for d in dots:
+        after = np.flatnonzero(space[d + 1:width - 1])
+        ends.append(int(d + after[0]) if after.size else width - 2)
+    ends_a = np.array(ends)
+    starts = np.concatenate([[0], ends_a[:-1] + 1])
+    if ends_a[-1] != width - 2 or np.any(starts > dots - 1) or np.any(ends_a[:-1] >= dots[1:]):
+        return None
+    if np.any(ends_a - starts > _MAX_DIGITS):  # columns besides the point: digits, sign, spaces
+        return None
+    is_dot = np.zeros(width, dtype=bool)
+    need_digit = np.zeros(width, dtype=bool)  # after the point, and just before it
+    need_space = np.zeros(width, dtype=bool)  # the first column of every field but the first
+    lead = np.zeros(width, dtype=bool)  # spaces, an optional minus, digits
+    inner = np.zeros(width, dtype=bool)  # lead columns after the first one of their field
+    field = np.full(width, -1)
+    power = np.zeros((width, len(dots)))
+    for f, (s, d, e) in enumerate(zip(starts, dots, ends_a)):
+        is_dot[d] = True
+        need_digit[d - 1:e + 1] = True
+        need_digit[d] = False
+        need_space[s] = f > 0
+        lead[s:d] = True
+        inner[s + 1:d] = True
+        field[s:e + 1] = f
+        cols = [c for c in range(s, e + 1) if c != d]
+        power[cols, f] = 10.0 ** np.arange(len(cols) - 1, -1, -1)
+    newline = np.zeros(width, dtype=bool)
+    newline[-1] = True
+    rows = (n, width)
+    digit, space, minus, dot = (m.reshape(rows) for m in (digit, space, minus, dot))
+    allowed = digit | space | minus | dot
+    if not ((allowed != newline) & (dot == is_dot) & (digit | ~need_digit) & (space | ~need_space)
+            & (lead | ~minus)).all():
+        return None  # a character out of place (the last column must be the newline)
+    body = ~space.reshape(-1)
+    inner_flat = np.tile(inner, n)
+    if (inner_flat[1:] & body[:-1] & (~body[1:] | minus.reshape(-1)[1:])).any():
+        return None  # a space or a minus after the number has begun
+    mantissa = (value.reshape(rows) * digit).astype(np.float64) @ power  # exact integers
+    out = mantissa / 10.0 ** (ends_a - dots)
+    neg = np.flatnonzero(minus.reshape(-1))
+    out[neg // width, field[neg % width]] *= -1.0
+    return out
+
+
 def _find_bad_line(path: str | os.PathLike[str], text: str, skip: int,
                    columns: Collection[int] | None, finite: bool) -> InputError:
     expected = None
@@ -103,6 +183,10 @@ def read_numeric_table(path: str | os.PathLike[str], columns: Collection[int] | 
     if "\r" in text:  # CRLF or old-Mac CR line endings: one line each, as editors show them
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     skip = _header_lines(text) if header else 0
+    if skip == 0:
+        table = parse_fixed_width(text)
+        if table is not None and (columns is None or table.shape[1] in columns):
+            return table
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"

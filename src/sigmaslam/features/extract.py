@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -52,7 +52,6 @@ from .fit import (
 from .neighbourhoods import (
     GridMoments,
     LocalPlanes,
-    grid_edges,
     grid_index,
     grid_neighbours_of,
     knn_neighbourhoods,
@@ -69,6 +68,10 @@ IntArray = NDArray[np.int64]
 MAX_TEST_POINTS = 3000
 #: the gap between two segments is measured on at most this many (evenly spread) points of each
 MAX_GAP_POINTS = 2000
+
+
+def _bounds(p: Array) -> tuple[Array, Array]:
+    return p.min(axis=0), p.max(axis=0)
 
 
 def _thin(ids: IntArray, at_most: int) -> IntArray:
@@ -257,11 +260,50 @@ def coplanar_edges(
     return i[keep], j[keep]
 
 
+def grid_coplanar_edges(
+    points: Array, local: LocalPlanes, planar: NDArray[np.bool_], index: IntArray,
+    wrap: tuple[bool, bool], sigma: Array, params: PlaneParams,
+) -> tuple[IntArray, IntArray]:
+    """:func:`coplanar_edges` of the :func:`grid_edges` pairs, computed on the grid itself.
+
+    The per-point quantities are laid out on the grid once and each neighbour direction compares
+    two shifted views of it, so no per-edge gathers are needed; the pairs and their order are
+    those of ``coplanar_edges(points, local, planar, *grid_edges(index, wrap), sigma, params)``.
+    """
+    if wrap[0]:
+        index = np.vstack([index, index[:1]])
+    if wrap[1]:
+        index = np.hstack([index, index[:, :1]])
+    valid = index >= 0
+    at = np.maximum(index, 0)
+    ok = valid & planar[at]
+    n = [local.normal[:, k][at] for k in range(3)]
+    m = [local.mean[:, k][at] for k in range(3)]
+    q = [points[:, k][at] for k in range(3)]
+    s = sigma[at]
+    cos_min = np.cos(np.radians(params.edge_angle))
+    out_i, out_j = [], []
+    whole, head, tail = slice(None), slice(None, -1), slice(1, None)
+    for a, b in (((whole, head), (whole, tail)), ((head, whole), (tail, whole)),
+                 ((head, head), (tail, tail)), ((head, tail), (tail, head))):
+        na, nb = [c[a] for c in n], [c[b] for c in n]
+        par = np.abs((na[0] * nb[0] + na[1] * nb[1]) + na[2] * nb[2]) >= cos_min
+        tol = params.edge_distance_factor * np.maximum(s[a], s[b])
+        dij = np.abs((na[0] * (q[0][b] - m[0][a]) + na[1] * (q[1][b] - m[1][a]))
+                     + na[2] * (q[2][b] - m[2][a]))
+        dji = np.abs((nb[0] * (q[0][a] - m[0][b]) + nb[1] * (q[1][a] - m[1][b]))
+                     + nb[2] * (q[2][a] - m[2][b]))
+        keep = ok[a] & ok[b] & par & (dij <= tol) & (dji <= tol)
+        out_i.append(index[a][keep])
+        out_j.append(index[b][keep])
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
 def adjacency(n_points: int, i: IntArray, j: IntArray) -> csr_matrix:
-    """Symmetric sparse adjacency matrix of the edges ``(i, j)``."""
-    data = np.ones(len(i), dtype=np.int8)
-    a = coo_matrix((data, (i, j)), shape=(n_points, n_points)).tocsr()
-    return (a + a.T).tocsr()
+    """Sparse adjacency matrix of the edges ``(i, j)``, one entry per edge: read as an undirected
+    graph (``connected_components(..., directed=False)`` joins both ways), so it is not
+    symmetrized."""
+    return csr_matrix((np.ones(len(i)), (i, j)), shape=(n_points, n_points))
 
 
 def grow_regions(graph: csr_matrix, min_points: int) -> IntArray:
@@ -280,10 +322,12 @@ def _largest_component(edges: tuple[IntArray, IntArray], members: IntArray) -> I
     """The members (sorted) forming the largest connected piece of the graph ``edges`` among them."""
     i, j = edges
     n = len(members)
-    li = np.minimum(np.searchsorted(members, i), n - 1)
-    lj = np.minimum(np.searchsorted(members, j), n - 1)
-    keep = (members[li] == i) & (members[lj] == j)
-    sub = coo_matrix((np.ones(int(keep.sum()), dtype=np.int8), (li[keep], lj[keep])), shape=(n, n))
+    top = max(int(members[-1]), int(i.max(initial=0)), int(j.max(initial=0))) + 1
+    lut = np.full(top, -1, dtype=np.int64)  # point index -> position in members (or -1)
+    lut[members] = np.arange(n)
+    li, lj = lut[i], lut[j]
+    keep = (li >= 0) & (lj >= 0)
+    sub = csr_matrix((np.ones(int(keep.sum())), (li[keep], lj[keep])), shape=(n, n))
     _, comp = connected_components(sub, directed=False)
     return members[comp == np.argmax(np.bincount(comp))]
 
@@ -303,12 +347,13 @@ def split_segment(
     remaining = members
     planes: list[IntArray] = []
     while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
-        p = points[remaining]
+        p = np.take(points, remaining, axis=0)
         seeds = remaining[np.linspace(0, len(remaining) - 1, min(n_hypotheses, len(remaining))).astype(int)]
-        hn = local.normal[seeds]
-        hd = -np.einsum("mi,mi->m", hn, local.mean[seeds])
+        hn = np.take(local.normal, seeds, axis=0)
+        hd = -np.einsum("mi,mi->m", hn, np.take(local.mean, seeds, axis=0))
         sample = np.linspace(0, len(remaining) - 1, min(MAX_TEST_POINTS, len(remaining))).astype(np.int64)
-        votes = np.abs(p[sample] @ hn.T + hd) <= params.inlier_factor * noise.across(hn, remaining[sample])
+        tol = params.inlier_factor * noise.across(hn, remaining[sample])
+        votes = np.abs(np.take(p, sample, axis=0) @ hn.T + hd) <= tol
         best = int(np.argmax(votes.sum(axis=0)))
         normal, offset = hn[best], hd[best]
         for _ in range(2):
@@ -316,7 +361,7 @@ def split_segment(
                 np.broadcast_to(normal, p.shape), remaining)
             if inl.sum() < 3:
                 break
-            f = fit_plane(p[inl])
+            f = fit_plane(np.take(p, np.flatnonzero(inl), axis=0))
             normal, offset = f.normal[0], f.d[0]
         inl = np.abs(p @ normal + offset) <= params.inlier_factor * noise.along(
             np.broadcast_to(normal, p.shape), remaining)
@@ -348,7 +393,8 @@ def split_thick_segments(
     seg_sigma = noise.of_segments(labels, fits.normal)
     thick = fits.rms > params.max_rms_factor * seg_sigma
     for m in np.flatnonzero(~thick):
-        thick[m] = is_bent(points[order[starts[m]:starts[m + 1]]], fits, m, seg_sigma[m], params)
+        thick[m] = is_bent(np.take(points, order[starts[m]:starts[m + 1]], axis=0), fits, m, seg_sigma[m],
+                           params)
     if not np.any(thick):
         return labels
     out = labels.copy()
@@ -420,7 +466,7 @@ def merge_coplanar_segments(
         return x
 
     groups = {s: members[s] for s in members}
-    boxes = {k: (points[v].min(axis=0), points[v].max(axis=0)) for k, v in members.items()}
+    boxes = {k: _bounds(np.take(points, v, axis=0)) for k, v in members.items()}
     for a, b in zip(a_idx[order], b_idx[order]):
         ra, rb = root(int(a)), root(int(b))
         if ra == rb:
@@ -429,8 +475,8 @@ def merge_coplanar_segments(
         if np.linalg.norm(np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))) > params.merge_gap:
             continue  # their bounding boxes are already too far apart
         if int(a) not in trees:
-            trees[int(a)] = cKDTree(points[_thin(members[int(a)], MAX_GAP_POINTS)])
-        near = points[_thin(members[int(b)], MAX_GAP_POINTS)]
+            trees[int(a)] = cKDTree(np.take(points, _thin(members[int(a)], MAX_GAP_POINTS), axis=0))
+        near = np.take(points, _thin(members[int(b)], MAX_GAP_POINTS), axis=0)
         dist, _ = trees[int(a)].query(near, k=1, distance_upper_bound=params.merge_gap)
         if not np.any(np.isfinite(dist)):
             continue
@@ -438,11 +484,12 @@ def merge_coplanar_segments(
         test = union
         if len(test) > MAX_TEST_POINTS:  # an even subsample judges the union's fit well enough
             test = union[np.linspace(0, len(union) - 1, MAX_TEST_POINTS).astype(np.int64)]
-        f = fit_plane(points[test])
+        pt = np.take(points, test, axis=0)
+        f = fit_plane(pt)
         union_sigma = noise.of_points(test, f.normal[0])
         if f.rms[0] > params.max_rms_factor * union_sigma:
             continue
-        if is_bent(points[test], f, 0, union_sigma, params):
+        if is_bent(pt, f, 0, union_sigma, params):
             continue
         parent[rb] = ra
         groups[ra] = union
@@ -479,8 +526,9 @@ def attach_neighbours(
         free, nl, has = free[any_lab], nl[any_lab], has[any_lab]
         cand = nl[np.arange(len(free)), np.argmax(has, axis=1)]
         fits = fit_planes_labelled(points, out, n_labels)
-        r = np.abs(np.einsum("ki,ki->k", fits.normal[cand], points[free]) + fits.d[cand])
-        ok = r <= params.inlier_factor * noise.along(fits.normal[cand], free)
+        nc = np.take(fits.normal, cand, axis=0)
+        r = np.abs(np.einsum("ki,ki->k", nc, np.take(points, free, axis=0)) + fits.d[cand])
+        ok = r <= params.inlier_factor * noise.along(nc, free)
         if not np.any(ok):
             break
         out[free[ok]] = cand[ok]
@@ -504,8 +552,9 @@ def trim_outliers(points: Array, labels: IntArray, noise: RangeNoise, params: Pl
         fits = fit_planes_labelled(points, out, n_labels)
         pos = np.flatnonzero(out >= 0)
         lab = out[pos]
-        r = np.abs(np.einsum("ki,ki->k", points[pos], fits.normal[lab]) + fits.d[lab])
-        far = r > params.inlier_factor * noise.along(fits.normal[lab], pos)
+        nl = np.take(fits.normal, lab, axis=0)
+        r = np.abs(np.einsum("ki,ki->k", np.take(points, pos, axis=0), nl) + fits.d[lab])
+        far = r > params.inlier_factor * noise.along(nl, pos)
         if not np.any(far):
             break
         out[pos[far]] = -1
@@ -594,8 +643,9 @@ def segment_features(
     features: list[PlaneFeature] = []
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
-        hull, area = plane_hull(points[idx], fits, m)
-        if area < params.min_area or is_bent(points[idx], fits, m, seg_sigma[m], params):
+        pts = np.take(points, idx, axis=0)
+        hull, area = plane_hull(pts, fits, m)
+        if area < params.min_area or is_bent(pts, fits, m, seg_sigma[m], params):
             continue
         features.append(PlaneFeature(
             normal=fits.normal[m].copy(), d=float(fits.d[m]), covariance=cov[m],
@@ -640,7 +690,7 @@ def extract_planes(
         noise = range_noise(p, local, params, params.window**2)
         local = widen_dense_windows(moments, local, noise, params)
         local = narrow_at_edges(moments, local, noise, params)
-        ei, ej = grid_edges(index, wrapping_axes(p, index))
+        wrap = wrapping_axes(p, index, noise.beam)
     else:
         table = knn_neighbourhoods(p, params.k_neighbours, params.max_neighbour_distance)
         k_edge = min(table.shape[1], 9)
@@ -656,7 +706,10 @@ def extract_planes(
 
     sigma = noise.along(local.normal)
     planar = planar_points(local, sigma, params)
-    i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)          # step 3
+    if grid_shape is not None:                                              # step 3
+        i, j = grid_coplanar_edges(p, local, planar, index, wrap, sigma, params)
+    else:
+        i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)
     graph = adjacency(len(p), i, j)
     labels = grow_regions(graph, params.min_points)
     labels = split_thick_segments(p, local, (i, j), labels, noise, params)  # step 4

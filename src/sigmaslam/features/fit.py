@@ -111,21 +111,21 @@ def fit_planes_labelled(points: ArrayLike, labels: ArrayLike, n_labels: int) -> 
     """
     p = np.asarray(points, dtype=float)
     lab = np.asarray(labels, dtype=np.int64)
-    keep = lab >= 0
-    p, lab = p[keep], lab[keep]
+    keep = np.flatnonzero(lab >= 0)
+    lab = lab[keep]
     count = np.bincount(lab, minlength=n_labels).astype(float)
-    origin = np.zeros((n_labels, 3))
     first = np.full(n_labels, -1, dtype=np.int64)
-    order = np.arange(len(lab))[::-1]
-    first[lab[order]] = order  # the last write wins: the first index of each label
+    first[lab[::-1]] = keep[::-1]  # the last write wins: the first point of each label
     has = first >= 0
-    origin[has] = p[first[has]]
-    q = p - origin[lab]
-    total = np.stack([np.bincount(lab, q[:, i], minlength=n_labels) for i in range(3)], axis=1)
+    origin = np.zeros((n_labels, 3))
+    origin[has] = np.take(p, first[has], axis=0)
+    # (3, K): contiguous rows for bincount
+    qT = np.ascontiguousarray((np.take(p, keep, axis=0) - np.take(origin, lab, axis=0)).T)
+    total = np.stack([np.bincount(lab, qT[i], minlength=n_labels) for i in range(3)], axis=1)
     second = np.empty((n_labels, 3, 3))
     for i in range(3):
         for j in range(i, 3):
-            second[:, i, j] = second[:, j, i] = np.bincount(lab, q[:, i] * q[:, j], minlength=n_labels)
+            second[:, i, j] = second[:, j, i] = np.bincount(lab, qT[i] * qT[j], minlength=n_labels)
     fit = _from_moments(count, total, second)
     fit.centroid = fit.centroid + origin
     fit.d = -np.einsum("mi,mi->m", fit.normal, fit.centroid)

@@ -63,30 +63,37 @@ def grid_neighbourhoods(index: IntArray, window: int) -> IntArray:
     return padded[ri[:, None] + r + dr.reshape(1, -1), ci[:, None] + r + dc.reshape(1, -1)]
 
 
-def wrapping_axes(points: Array, index: IntArray) -> tuple[bool, bool]:
+def wrapping_axes(points: Array, index: IntArray, beam: Array | None = None) -> tuple[bool, bool]:
     """Whether the grid closes on itself along rows / columns (a scanner turning a full circle).
 
     The last row (column) wraps onto the first when the median angle between their beam
     directions is no more than 1.5 times the median angle between neighbouring rows (columns).
+    ``beam`` (the unit beam direction of every point) is computed when not given.
     """
-    u = np.zeros((*index.shape, 3))
+    if beam is None:
+        beam = points / np.maximum(np.linalg.norm(points, axis=1), 1e-12)[:, None]
     ok = index >= 0
-    u[ok] = points[index[ok]] / np.maximum(np.linalg.norm(points[index[ok]], axis=1), 1e-12)[:, None]
+    u = [np.where(ok, beam[np.maximum(index, 0), k], 0.0) for k in range(3)]  # per component
 
-    def median_angle(a: Array, b: Array, va: NDArray[np.bool_], vb: NDArray[np.bool_]) -> float:
-        m = va & vb
+    def median_angle(sa: tuple, sb: tuple) -> float:
+        m = ok[sa] & ok[sb]
         if not np.any(m):
             return np.inf
-        return float(np.median(np.arccos(np.clip(np.einsum("...i,...i->...", a[m], b[m]), -1.0, 1.0))))
+        cos = (u[0][sa] * u[0][sb] + u[1][sa] * u[1][sb]) + u[2][sa] * u[2][sb]
+        return float(np.median(np.arccos(np.clip(cos[m], -1.0, 1.0))))
 
     out = []
     for axis in (0, 1):
         if index.shape[axis] < 3:
             out.append(False)
             continue
-        uu, vv = (u, ok) if axis == 0 else (np.swapaxes(u, 0, 1), ok.T)
-        step = median_angle(uu[:-1], uu[1:], vv[:-1], vv[1:])
-        seam = median_angle(uu[-1], uu[0], vv[-1], vv[0])
+        first, last = (slice(None), slice(None)), (slice(None), slice(None))
+        head, tail = list(first), list(last)
+        head[axis], tail[axis] = slice(None, -1), slice(1, None)
+        step = median_angle(tuple(head), tuple(tail))
+        lo, hi = list(first), list(last)
+        lo[axis], hi[axis] = -1, 0
+        seam = median_angle(tuple(lo), tuple(hi))
         out.append(bool(seam <= 1.5 * step))
     return out[0], out[1]
 
@@ -168,18 +175,20 @@ def sym3_eigen_parts(a00: Array, a11: Array, a22: Array, a01: Array, a02: Array,
     l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     l1 = 3.0 * q - l0 - l2
     m00, m11, m22 = a00 - l0, a11 - l0, a22 - l0
-    # the three cross products of the rows of S − λ0 I: r0×r1, r0×r2, r1×r2
-    c = np.empty((3, 3, len(q)))
-    c[0, 0], c[0, 1], c[0, 2] = a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01
-    c[1, 0], c[1, 1], c[1, 2] = a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02
-    c[2, 0], c[2, 1], c[2, 2] = m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02
-    norms = (c * c).sum(axis=1)
-    best = np.argmax(norms, axis=0)
-    cols = np.arange(len(q))
-    e0 = c[best, :, cols]
-    nrm = np.sqrt(norms[best, cols])
+    # the three cross products of the rows of S − λ0 I: r0×r1, r0×r2, r1×r2; the longest one wins
+    # (the first of equals, as argmax)
+    c0 = (a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01)
+    c1 = (a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02)
+    c2 = (m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02)
+    n0, n1, n2 = ((c[0] * c[0] + c[1] * c[1]) + c[2] * c[2] for c in (c0, c1, c2))
+    use0 = (n0 >= n1) & (n0 >= n2)
+    use1 = ~use0 & (n1 >= n2)
+    nrm = np.sqrt(np.where(use0, n0, np.where(use1, n1, n2)))
     degenerate = nrm <= 1e-300
-    e0 = e0 / np.where(degenerate, 1.0, nrm)[:, None]
+    nrm = np.where(degenerate, 1.0, nrm)
+    e0 = np.empty((len(q), 3))
+    for k in range(3):
+        e0[:, k] = np.where(use0, c0[k], np.where(use1, c1[k], c2[k])) / nrm
     e0[degenerate] = (0.0, 0.0, 1.0)
     return np.stack([l0, l1, l2], axis=1), e0
 
@@ -226,14 +235,15 @@ class GridMoments:
         flat = index.reshape(-1)
         cells = np.flatnonzero(flat >= 0)
         self.origin = points.mean(axis=0) if len(points) else np.zeros(3)
-        q = points[flat[cells]] - self.origin
-        g = np.zeros((self.rows * self.cols, 10))
-        g[cells, 0] = 1.0
-        g[cells, 1:4] = q
-        g[cells, 4:10] = q[:, [0, 0, 0, 1, 1, 2]] * q[:, [0, 1, 2, 1, 2, 2]]
-        integral = np.zeros((self.rows + 1, self.cols + 1, 10))
-        np.cumsum(g.reshape(self.rows, self.cols, 10), axis=0, out=integral[1:, 1:])
-        np.cumsum(integral[1:, 1:], axis=1, out=integral[1:, 1:])
+        qT = (np.take(points, flat[cells], axis=0) - self.origin).T
+        # channel-first (10, rows + 1, cols + 1): a window's sums are four column gathers
+        g = np.zeros((10, self.rows * self.cols))
+        g[0, cells] = 1.0
+        g[1:4, cells] = qT
+        g[4:10, cells] = qT[[0, 0, 0, 1, 1, 2]] * qT[[0, 1, 2, 1, 2, 2]]
+        integral = np.zeros((10, self.rows + 1, self.cols + 1))
+        np.cumsum(g.reshape(10, self.rows, self.cols), axis=1, out=integral[:, 1:, 1:])
+        np.cumsum(integral[:, 1:, 1:], axis=2, out=integral[:, 1:, 1:])
         self.integral = integral
         self.where = cell_of_points(index)
 
@@ -244,17 +254,20 @@ class GridMoments:
         ri, ci = np.divmod(self.where[ids], self.cols)
         r0, r1 = np.maximum(ri - r, 0), np.minimum(ri + r + 1, self.rows)
         c0, c1 = np.maximum(ci - r, 0), np.minimum(ci + r + 1, self.cols)
-        I = self.integral
-        box = I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
-        count = np.rint(box[:, 0])
+        stride = self.cols + 1
+        r0, r1 = r0 * stride, r1 * stride
+        I = self.integral.reshape(10, -1)
+        box = (np.take(I, r1 + c1, axis=1) - np.take(I, r0 + c1, axis=1) - np.take(I, r1 + c0, axis=1)
+               + np.take(I, r0 + c0, axis=1))
+        count = np.rint(box[0])
         k = np.maximum(count, 1.0)
-        total = box[:, 1:4]
-        mean = total / k[:, None]
-        sec = box[:, 4:10] - total[:, [0, 0, 0, 1, 1, 2]] * mean[:, [0, 1, 2, 1, 2, 2]]
-        p = self.points[ids]
-        # sec columns: xx, xy, xz, yy, yz, zz
-        w, e0 = sym3_eigen_parts(sec[:, 0], sec[:, 3], sec[:, 5], sec[:, 1], sec[:, 2], sec[:, 4])
-        return _local_planes(p, count, mean + self.origin - p, w, e0)
+        total = box[1:4]
+        mean = total / k
+        sec = box[4:10] - total[[0, 0, 0, 1, 1, 2]] * mean[[0, 1, 2, 1, 2, 2]]
+        p = np.take(self.points, ids, axis=0)
+        # sec rows: xx, xy, xz, yy, yz, zz
+        w, e0 = sym3_eigen_parts(sec[0], sec[3], sec[5], sec[1], sec[2], sec[4])
+        return _local_planes(p, count, mean.T + self.origin - p, w, e0)
 
 
 def grid_local_planes(

@@ -70,18 +70,19 @@ class RangeNoise:
     def along(self, normals: Array, ids: IntArray | None = None) -> Array:
         """``σ_⊥`` of points ``ids`` (all when None) across the surfaces of normals ``(len(ids), 3)``."""
         s = self.sigma_r if ids is None else self.sigma_r[ids]
-        u = self.beam if ids is None else self.beam[ids]
+        u = self.beam if ids is None else np.take(self.beam, ids, axis=0)
         return np.maximum(s * np.abs(np.einsum("ni,ni->n", normals, u)), self.floor)
 
     def across(self, normals: Array, ids: IntArray) -> Array:
         """``σ_⊥`` of points ``ids`` across each of M planes of normals ``(M, 3)``: ``(len(ids), M)``."""
-        return np.maximum(self.sigma_r[ids, None] * np.abs(self.beam[ids] @ normals.T), self.floor)
+        return np.maximum(self.sigma_r[ids, None] * np.abs(np.take(self.beam, ids, axis=0) @ normals.T),
+                          self.floor)
 
     def of_segments(self, labels: IntArray, normals: Array) -> Array:
         """RMS of ``σ_⊥`` over each segment's points, across the segment's normal: ``(M,)``."""
         pos = np.flatnonzero(labels >= 0)
         lab = labels[pos]
-        s2 = self.along(normals[lab], pos) ** 2
+        s2 = self.along(np.take(normals, lab, axis=0), pos) ** 2
         count = np.maximum(np.bincount(lab, minlength=len(normals)), 1)
         return np.sqrt(np.bincount(lab, s2, minlength=len(normals)) / count)
 

@@ -140,7 +140,8 @@ def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array
         if batched:
             X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
         else:
-            X, dX, ok = compiled.sigma_points(m, P, xi)
+            X, dX = np.empty(xi.shape), np.empty(xi.shape)
+            ok = compiled.sigma_points(m, P, xi, X, dX)
         if ok:
             return m, P, X, dX
     m, P, _ = check_inputs(m, P)
@@ -162,7 +163,10 @@ def reduce_moments(
                                       wc.reshape(-1, wc.shape[-1]))
     fast = fast and Y.ndim == 2
     if fast and residual is None and mean is None:
-        return compiled.moments(dX, np.ascontiguousarray(Y), wm, wc)
+        k, n = Y.shape[1], dX.shape[1]
+        y, P_y, P_xy = np.empty(k), np.empty((k, k)), np.empty((n, k))
+        compiled.moments(dX, np.ascontiguousarray(Y), wm, wc, y, P_y, P_xy)
+        return y, P_y, P_xy
     y_mean = weighted_mean(Y, wm, residual, mean)
     if fast:
         dY = residual(Y, y_mean[None, :]) if residual is not None else Y - y_mean[None, :]

@@ -28,8 +28,11 @@ class Unscented(SigmaPointRule):
 
     def indefinite_possible(self, n: int) -> bool:
         """Whether a weight is negative for dimension n (then the output may be indefinite)."""
-        _, wm, wc = self.unit_points(n)
-        return bool(wm[0] < 0 or wc[0] < 0)
+        flags = self.__dict__.setdefault("_indefinite", {})
+        if n not in flags:
+            _, wm, wc = self.unit_points(n)
+            flags[n] = bool(wm[0] < 0 or wc[0] < 0)
+        return flags[n]
 
     def _make_points(self, n: int) -> tuple[Array, Array, Array]:
         lam = self.alpha**2 * (n + self.kappa) - n
