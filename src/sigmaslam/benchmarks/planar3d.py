@@ -6,7 +6,10 @@ On a synthetic campus sequence generated into a temporary folder:
    shared) for EKF, UKF, CKF and RSPKF (N_max = 10), in partial mode over the whole sequence and in
    partial and full mode over its first scans, with the ratio to EKF partial;
 2. **end to end**: ``run_planar_slam`` streaming the uos folder (read, extract, filter) with RSPKF,
-   in scans per second (the target is ≥ 30 scans/s on 2 cores).
+   in scans per second (the target is ≥ 30 scans/s on 2 cores), in one process (``workers=0``)
+   and with the default worker processes reading and extracting ahead while the filter runs.
+   Read and extract times are measured where they run (in the workers, which share the CPUs with
+   the filter, so they are wall times under that load); scans/s is wall clock, end to end.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ def run(quick: bool = False) -> str:
     from ..datasets.campus import generate_campus
     from ..datasets.uos import UosDataset
     from ..pipeline import SlamSettings, run_planar_slam
-    from ..pipeline.run import extract_all
+    from ..pipeline.run import extract_all, resolve_workers
 
     n_scans = 40 if quick else 200
     n_full = 20 if quick else 60
@@ -41,7 +44,7 @@ def run(quick: bool = False) -> str:
         ds = UosDataset(folder)
         truth = ds.ground_truth
         t0 = time.perf_counter()
-        sequence = extract_all(ds)
+        sequence = extract_all(ds, workers=0)
         t_extract = (time.perf_counter() - t0) / len(sequence)
 
         rows = []
@@ -67,18 +70,20 @@ def run(quick: bool = False) -> str:
 
         # end to end, streaming the folder (read + extract + filter), RSPKF N_max = 10
         e2e = []
-        for name in ("rspkf", "ekf"):
+        auto = resolve_workers(ds, None)
+        for name, workers in (("rspkf", 0), ("rspkf", auto), ("ekf", auto)):
             t0 = time.perf_counter()
-            r = run_planar_slam(ds, name, settings=SlamSettings(n_max=10))
+            r = run_planar_slam(ds, name, settings=SlamSettings(n_max=10), workers=workers)
             wall = time.perf_counter() - t0
             tm = r.timings
-            e2e.append([name, str(len(r.scans)), f"{np.mean(tm['read']) * 1e3:.1f}",
+            e2e.append([name, str(workers), str(len(r.scans)), f"{np.mean(tm['read']) * 1e3:.1f}",
                         f"{np.mean(tm['extract']) * 1e3:.1f}", f"{np.mean(tm['filter']) * 1e3:.1f}",
                         f"{len(r.scans) / wall:.1f}"])
-        table2 = _table(["filter", "scans", "read ms/scan", "extract ms/scan", "filter ms/scan",
+        table2 = _table(["filter", "workers", "scans", "read ms/scan", "extract ms/scan", "filter ms/scan",
                          "scans/s end to end"], e2e)
     return (f"### planar3d: planar SLAM on the synthetic campus ({n_scans} scans, seed 0)\n\n"
             f"Filter time per scan (planes extracted once, {t_extract * 1e3:.1f} ms/scan; full mode "
             f"compared on the first {n_full} scans):\n\n{table1}\n\n"
             f"End to end (`run_planar_slam` streaming the uos folder; target ≥ 30 scans/s with "
-            f"RSPKF):\n\n{table2}\n")
+            f"RSPKF; workers 0 = all in one process, else that many processes read and extract "
+            f"ahead, and their read/extract times are wall times while sharing the CPUs):\n\n{table2}\n")

@@ -268,7 +268,9 @@ def grid_coplanar_edges(
 
     The per-point quantities are laid out on the grid once and each neighbour direction compares
     two shifted views of it, so no per-edge gathers are needed; the pairs and their order are
-    those of ``coplanar_edges(points, local, planar, *grid_edges(index, wrap), sigma, params)``.
+    those of ``coplanar_edges(points, local, planar, *grid_edges(index, wrap), sigma, params)``
+    (the dot products are summed in the order numpy's ``einsum`` uses there, ``(x0 + x2) + x1``,
+    so even the rounding is the same).
     """
     if wrap[0]:
         index = np.vstack([index, index[:1]])
@@ -287,12 +289,12 @@ def grid_coplanar_edges(
     for a, b in (((whole, head), (whole, tail)), ((head, whole), (tail, whole)),
                  ((head, head), (tail, tail)), ((head, tail), (tail, head))):
         na, nb = [c[a] for c in n], [c[b] for c in n]
-        par = np.abs((na[0] * nb[0] + na[1] * nb[1]) + na[2] * nb[2]) >= cos_min
+        par = np.abs((na[0] * nb[0] + na[2] * nb[2]) + na[1] * nb[1]) >= cos_min
         tol = params.edge_distance_factor * np.maximum(s[a], s[b])
-        dij = np.abs((na[0] * (q[0][b] - m[0][a]) + na[1] * (q[1][b] - m[1][a]))
-                     + na[2] * (q[2][b] - m[2][a]))
-        dji = np.abs((nb[0] * (q[0][a] - m[0][b]) + nb[1] * (q[1][a] - m[1][b]))
-                     + nb[2] * (q[2][a] - m[2][b]))
+        dij = np.abs((na[0] * (q[0][b] - m[0][a]) + na[2] * (q[2][b] - m[2][a]))
+                     + na[1] * (q[1][b] - m[1][a]))
+        dji = np.abs((nb[0] * (q[0][a] - m[0][b]) + nb[2] * (q[2][a] - m[2][b]))
+                     + nb[1] * (q[1][a] - m[1][b]))
         keep = ok[a] & ok[b] & par & (dij <= tol) & (dji <= tol)
         out_i.append(index[a][keep])
         out_j.append(index[b][keep])

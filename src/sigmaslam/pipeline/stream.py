@@ -27,6 +27,9 @@ from ..errors import SigmaslamError
 
 #: seconds between a worker's checks that its parent process is still alive
 PARENT_POLL_SECONDS = 0.5
+#: workers run this much nicer than the caller: with as many workers as CPUs, the filter (the
+#: caller) runs as soon as its next scan is ready and the workers use the CPU time left over
+WORKER_NICENESS = 5
 
 _state: dict = {}
 
@@ -57,6 +60,11 @@ def _watch_parent(parent: int) -> None:
 
 def _init_worker(dataset, extractor: Callable, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's to handle
+    if hasattr(os, "nice"):
+        try:
+            os.nice(WORKER_NICENESS)
+        except OSError:  # pragma: no cover - not permitted: keep the caller's priority
+            pass
     _state["dataset"] = dataset
     _state["extractor"] = extractor
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
