@@ -240,7 +240,8 @@ class GridMoments:
         g = np.zeros((10, self.rows * self.cols))
         g[0, cells] = 1.0
         g[1:4, cells] = qT
-        g[4:10, cells] = qT[[0, 0, 0, 1, 1, 2]] * qT[[0, 1, 2, 1, 2, 2]]
+        for c, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=4):
+            g[c, cells] = qT[a] * qT[b]
         integral = np.zeros((10, self.rows + 1, self.cols + 1))
         np.cumsum(g.reshape(10, self.rows, self.cols), axis=1, out=integral[:, 1:, 1:])
         np.cumsum(integral[:, 1:, 1:], axis=2, out=integral[:, 1:, 1:])
@@ -263,7 +264,8 @@ class GridMoments:
         k = np.maximum(count, 1.0)
         total = box[1:4]
         mean = total / k
-        sec = box[4:10] - total[[0, 0, 0, 1, 1, 2]] * mean[[0, 1, 2, 1, 2, 2]]
+        sec = [box[c] - total[a] * mean[b]
+               for c, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=4)]
         p = np.take(self.points, ids, axis=0)
         # sec rows: xx, xy, xz, yy, yz, zz
         w, e0 = sym3_eigen_parts(sec[0], sec[3], sec[5], sec[1], sec[2], sec[4])
