@@ -419,16 +419,22 @@ def split_thick_segments(
 
 def compact_labels(labels: IntArray) -> IntArray:
     """Renumber labels ``≥ 0`` to ``0..M−1`` by decreasing size; negatives stay −1."""
+    return _compact(labels)[0]
+
+
+def _compact(labels: IntArray) -> tuple[IntArray, IntArray]:
+    """:func:`compact_labels` and, for each new label, the old label it was."""
     pos = labels >= 0
     if not np.any(pos):
-        return np.full_like(labels, -1)
+        return np.full_like(labels, -1), np.zeros(0, dtype=np.int64)
     sizes = np.bincount(labels[pos])
     used = np.flatnonzero(sizes)
+    old_of_new = used[np.argsort(-sizes[used], kind="stable")]
     remap = np.full(len(sizes), -1, dtype=np.int64)
-    remap[used[np.argsort(-sizes[used], kind="stable")]] = np.arange(len(used))
+    remap[old_of_new] = np.arange(len(used))
     out = np.full_like(labels, -1)
     out[pos] = remap[labels[pos]]
-    return out
+    return out, old_of_new
 
 
 # --- step 6: merging ------------------------------------------------------------------------------
@@ -546,6 +552,13 @@ def trim_outliers(points: Array, labels: IntArray, noise: RangeNoise, params: Pl
     Region growing and merging can carry a fringe of another surface along (the first cells past
     a shallow edge); trimming keeps each segment's fit to its own plane.
     """
+    return _trim(points, labels, noise, params, rounds)[0]
+
+
+def _trim(points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
+          rounds: int = 2) -> tuple[IntArray, PlaneFit | None]:
+    """:func:`trim_outliers`, and the fits of the returned segments when the last round dropped
+    nothing (a segment's fit depends on its points only, not on its label), else None."""
     out = labels.copy()
     for _ in range(rounds):
         n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
@@ -558,9 +571,10 @@ def trim_outliers(points: Array, labels: IntArray, noise: RangeNoise, params: Pl
         r = np.abs(np.einsum("ki,ki->k", np.take(points, pos, axis=0), nl) + fits.d[lab])
         far = r > params.inlier_factor * noise.along(nl, pos)
         if not np.any(far):
-            break
+            compact, old_of_new = _compact(out)
+            return compact, fits.take(old_of_new)
         out[pos[far]] = -1
-    return compact_labels(out)
+    return compact_labels(out), None
 
 
 def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
@@ -620,13 +634,18 @@ def bending(points: Array, fit: PlaneFit, m: int) -> float:
 
 
 def segment_features(
-    points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
+    points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams, fits: PlaneFit | None = None,
 ) -> list[PlaneFeature]:
-    """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest."""
+    """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest.
+
+    ``fits``: the segments' :func:`~sigmaslam.features.fit.fit_planes_labelled` when already known.
+    """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
         return []
-    fits = orient_toward_origin(fit_planes_labelled(points, labels, n_labels))
+    if fits is None or len(fits) != n_labels:
+        fits = fit_planes_labelled(points, labels, n_labels)
+    fits = orient_toward_origin(fits)
     n = np.maximum(fits.n_points, 1)
     width = np.sqrt(12.0 * fits.eigenvalues[:, 1] / n)
     seg_sigma = noise.of_segments(labels, fits.normal)
@@ -717,8 +736,8 @@ def extract_planes(
     labels = split_thick_segments(p, local, (i, j), labels, noise, params)  # step 4
     labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 5
     labels = merge_coplanar_segments(p, labels, noise, params)              # step 6
-    labels = trim_outliers(p, labels, noise, params)                        # step 7
-    return segment_features(p, labels, noise, params)                       # steps 7-8
+    labels, fits = _trim(p, labels, noise, params)                          # step 7
+    return segment_features(p, labels, noise, params, fits)                 # steps 7-8
 
 
 class PlaneExtractor:
