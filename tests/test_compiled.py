@@ -11,6 +11,8 @@ from sigmaslam.gaussian.base import reduce_moments, sigma_points
 from sigmaslam.gaussian.stochastic import haar_orthogonal
 from sigmaslam.linalg import project_psd, solve_psd, symmetrize
 
+NONE = np.zeros(0, dtype=np.intp)
+
 pytestmark = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not installed (the fast extra)")
 
 
@@ -98,7 +100,7 @@ def test_kalman_update_equals_the_textbook_form():
     Pxz, S, nu = 0.1 * rng.standard_normal((n, k)), spd(rng, k), rng.standard_normal(k)
     K = Pxz @ np.linalg.inv(S)
     x_ref, P_ref = x + K @ nu, symmetrize(P) - K @ S @ K.T
-    status, nis, log_det = compiled.kalman_update(x, P, Pxz, S, nu, 1e8)
+    status, nis, log_det = compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, 1e-12)
     assert status == compiled.UPDATE_OK
     np.testing.assert_allclose(x, x_ref, atol=1e-12)
     np.testing.assert_allclose(P, P_ref, atol=1e-12)
@@ -120,8 +122,29 @@ def test_kalman_update_failures_write_nothing(case, status):
     else:
         nu[0] = np.nan
     x0, P0 = x.copy(), P.copy()
-    assert compiled.kalman_update(x, P, Pxz, S, nu, 1e8)[0] == status
+    assert compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, 1e-12)[0] == status
     assert np.array_equal(x, x0) and np.array_equal(P, P0)
+
+
+def test_kalman_update_asks_for_joseph_where_the_standard_form_would_be_indefinite():
+    # a gain that removes slightly more than the prior variance of x_0: P_00 − K S Kᵀ < 0
+    P, x = np.eye(3), np.zeros(3)
+    Pxz, S = np.array([[1.0 + 1e-6], [0.0], [0.0]]), np.array([[1.0]])
+    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, np.arange(3), 1e-12)[0]
+    assert status == compiled.UPDATE_ILL_CONDITIONED
+    assert np.array_equal(P, np.eye(3)) and not x.any()
+    assert compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, NONE, 1e-12)[0] == compiled.UPDATE_OK
+    assert P[0, 0] < 0  # what the check prevents
+
+
+def test_numpy_update_detects_the_same_cancellation():
+    from sigmaslam.filter import _loses_definiteness
+
+    W = np.array([[1.0 + 1e-6], [0.0], [0.0]])
+    assert _loses_definiteness(np.eye(3), W, None)
+    assert not _loses_definiteness(np.eye(3), 0.5 * W, None)
+    assert _loses_definiteness(np.eye(2), W, np.array([0, 2]))
+    assert not _loses_definiteness(np.eye(2), W, np.array([1, 2]))
 
 
 def test_regression_guard_equals_solve_and_projection():

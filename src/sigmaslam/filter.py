@@ -36,11 +36,16 @@ from . import compiled
 from .errors import ParameterError
 from .gaussian import Cubature, Linearization, StochasticIntegration, Unscented
 from .gaussian.base import MomentRule, Residual, TransformResult
-from .linalg import block_diag, clip_eigenvalues, project_psd, solve_psd, symmetrize
+from .linalg import block_diag, clip_eigenvalues, is_psd, project_psd, solve_psd, symmetrize
 
 Array = NDArray[np.float64]
 #: ``joseph="auto"`` switches to the Joseph form above this condition number of ``S``
 JOSEPH_CONDITION = 1e8
+#: ... and when the standard form would leave the observed block indefinite beyond this relative
+#: tolerance (checked for observed blocks of up to DEFINITENESS_CHECK_MAX components)
+DEFINITENESS_RTOL = 1e-12
+DEFINITENESS_CHECK_MAX = 64
+_NO_INDICES = np.zeros(0, dtype=np.intp)
 LOG_2PI = float(np.log(2.0 * np.pi))
 SYMMETRIC_RULES = (Linearization, Unscented, Cubature, StochasticIntegration)
 NEVER_INDEFINITE = (Linearization, Cubature)
@@ -130,7 +135,11 @@ def _regress_and_guard(
         if health is not None:
             health.record(op, int(np.size(bad)), int(np.count_nonzero(bad)))
         return gain, symmetrize(Pyy + (fixed - symmetrize(cond)))
-    return gain, Pyy if _returns_symmetric(rule) else symmetrize(Pyy)
+    return gain, _symmetric_output(rule, Pyy)
+
+
+def _symmetric_output(rule: MomentRule, Pyy: Array) -> Array:
+    return Pyy if _returns_symmetric(rule) else symmetrize(Pyy)
 
 
 def _measurement(z: Array, lead: tuple[int, ...], k: int, check: bool = True) -> Array:
@@ -140,6 +149,16 @@ def _measurement(z: Array, lead: tuple[int, ...], k: int, check: bool = True) ->
     if check and not np.isfinite(z).all():
         raise ParameterError("measurement contains NaN or Inf")
     return z
+
+
+def _loses_definiteness(Pss: Array, W: Array, s: NDArray[np.intp] | None) -> bool:
+    """Whether the standard form would leave the observed block ``P_ss − W_s W_sᵀ`` indefinite
+    beyond :data:`DEFINITENESS_RTOL` (a measurement that removes nearly all the variance in some
+    direction: cancellation); checked only up to :data:`DEFINITENESS_CHECK_MAX` components."""
+    if Pss.shape[-1] > DEFINITENESS_CHECK_MAX:
+        return False
+    Ws = W if s is None else W[..., s, :]
+    return not is_psd(symmetrize(Pss) - Ws @ np.swapaxes(Ws, -1, -2), rtol=DEFINITENESS_RTOL)
 
 
 def _add_noise(C: Array, noise: Array, lead: tuple[int, ...], name: str) -> Array:
@@ -268,7 +287,8 @@ def update(
     ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` with the statistically linearized ``H = P_zs P_ss⁻¹``, computed
     as a congruence in two O(n²k) products (``A P`` then ``(A P) Aᵀ``), which stays PSD under
     round-off where the standard form can lose it. ``joseph="auto"`` (default) uses it when ``S`` is
-    ill-conditioned (condition number above 1e8, read off its Cholesky factor). For sigma-point rules
+    ill-conditioned (condition number above 1e8, read off its Cholesky factor) or when the standard
+    form would leave the observed block ``P_ss − K_s S K_sᵀ`` indefinite (cancellation). For sigma-point rules
     the Joseph covariance is at least the standard one (it uses ``H P Hᵀ ≤ P_zz``): a conservative
     fallback.
 
@@ -299,9 +319,12 @@ def update(
         Pxz[..., s, :] = Psz
     nu = residual(z, zhat) if residual is not None else z - zhat
     if fast:
+        auto = joseph == "auto"
+        check = (s if s is not None else np.arange(n)) if auto and Pss.shape[-1] <= DEFINITENESS_CHECK_MAX \
+            else _NO_INDICES
         status, nis, log_det = compiled.kalman_update(
             x, P, np.ascontiguousarray(Pxz), S, np.ascontiguousarray(nu, dtype=float),
-            JOSEPH_CONDITION if joseph == "auto" else np.inf)
+            JOSEPH_CONDITION if auto else np.inf, check, DEFINITENESS_RTOL)
         if status == compiled.UPDATE_OK:
             loglik = -0.5 * (nis + log_det + k * LOG_2PI)
             return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
@@ -323,7 +346,8 @@ def update(
     x += (W @ white[..., None])[..., 0]
     if joseph == "auto":
         diag = np.diagonal(L, axis1=-2, axis2=-1)
-        joseph = bool(np.any((diag.max(axis=-1) / diag.min(axis=-1)) ** 2 > JOSEPH_CONDITION))
+        joseph = bool(np.any((diag.max(axis=-1) / diag.min(axis=-1)) ** 2 > JOSEPH_CONDITION)) \
+            or _loses_definiteness(Pss, W, s)
     if joseph:
         K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), np.swapaxes(W, -1, -2)), -1, -2)
         if gain is None:
