@@ -94,6 +94,16 @@ def test_settings_errors(example):
         run_slam2d(partial_ids, Slam2DSettings(filter="ekf", association="known"))
     with pytest.raises(ParameterError, match="association"):
         run_slam2d(example, Slam2DSettings(association="magic"))
+    # a max_dt that would split the log's intervals into more than 100,000 steps is refused at once
+    with pytest.raises(ParameterError, match=r"max_dt = 1e-300 s would split .* use a larger max_dt"):
+        run_slam2d(example, Slam2DSettings(filter="ekf", max_dt=1e-300))
+
+
+def test_cli_refuses_a_tiny_max_dt_in_one_line(tmp_path, capsys):
+    code = main(["slam2d", str(EXAMPLE), "--filter", "ekf", "--max-dt", "1e-300", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code != 0 and "max_dt" in err and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
 
 
 def test_cli_writes_trajectory_map_metrics_and_figures(tmp_path, capsys):

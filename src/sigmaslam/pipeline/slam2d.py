@@ -182,7 +182,7 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     from ..gaussian import make_rule
     from ..slam import association as assoc
     from ..slam.engine import SlamEngine
-    from ..slam.models2d import RangeBearing, RangeBearingInverse
+    from ..slam.models2d import RangeBearing, RangeBearingInverse, held_command_steps
     from ..slam.state import SlamState
 
     s = _resolve(log, settings or Slam2DSettings())
@@ -205,6 +205,8 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     times = np.unique(np.concatenate([log.odometry_t, log.observation_t, log.truth_t]))
     if times.size == 0:
         raise ParameterError(f"{log.source}: the log has no time-stamped records")
+    if times.size > 1 and log.odometry_kind != "delta":
+        held_command_steps(float(np.max(np.diff(times))), s.max_dt)  # refuse a tiny max_dt up front
     state = SlamState.initial(_initial_pose(log), np.diag(np.square(s.initial_noise)))
     obs_ids = log.observation_id
     obs_start = np.searchsorted(log.observation_t, times, side="left")
@@ -226,7 +228,7 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
             for i in range(odo_start[k], odo_stop[k]):
                 state = engine_for(0.0).predict(state, log.odometry_u[i], Q)
         elif command is not None and t > t_prev:
-            n_sub = max(1, math.ceil((t - t_prev) / s.max_dt - 1e-9))
+            n_sub = held_command_steps(t - t_prev, s.max_dt)
             eng = engine_for((t - t_prev) / n_sub)
             for _ in range(n_sub):
                 state = eng.predict(state, command, Q)

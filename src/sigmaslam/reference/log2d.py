@@ -15,12 +15,11 @@ jcbb runs log only counts per time stamp, so for them the ids give the *true* as
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ParameterError
+from ..slam.models2d import held_command_steps
 from .problem import Planar2DProblem
 
 Array = NDArray[np.float64]
@@ -51,7 +50,7 @@ def motion_steps(log, settings: dict, times: Array) -> list[list[tuple[object, A
         if kind == "delta":
             here = [(make(0.0), log.odometry_u[i]) for i in range(odo_start[k], odo_stop[k])]
         elif command is not None and t > t_prev:
-            n_sub = max(1, math.ceil((t - t_prev) / max_dt - 1e-9))
+            n_sub = held_command_steps(t - t_prev, max_dt)
             model = make(round((t - t_prev) / n_sub, 9))
             here = [(model, command)] * n_sub
         if kind != "delta" and odo_stop[k] > odo_start[k]:

@@ -21,6 +21,7 @@ Each model also has an analytic ``jacobian`` (used by the linearization rule, th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -300,3 +301,21 @@ class RangeBearingInverse:
         Gz[..., 0, 0], Gz[..., 0, 1] = c, -r * s
         Gz[..., 1, 0], Gz[..., 1, 1] = s, r * c
         return Gv, Gz
+
+
+#: most prediction steps one interval between time stamps may be split into (a tiny ``max_dt`` would
+#: otherwise run for ever)
+MAX_SUBSTEPS = 100_000
+
+
+def held_command_steps(gap: float, max_dt: float) -> int:
+    """How many equal steps of at most ``max_dt`` seconds integrate a command held for ``gap`` s.
+
+    Raises :class:`~sigmaslam.errors.ParameterError` when that exceeds :data:`MAX_SUBSTEPS`.
+    """
+    ratio = gap / max_dt
+    if not ratio <= MAX_SUBSTEPS:
+        raise ParameterError(f"max_dt = {max_dt:g} s would split a {gap:g} s interval between time "
+                             f"stamps into {ratio:.3g} prediction steps (at most {MAX_SUBSTEPS:,}); "
+                             "use a larger max_dt")
+    return max(1, math.ceil(ratio - 1e-9))
