@@ -126,6 +126,22 @@ def test_cli_writes_trajectory_map_metrics_and_figures(tmp_path, capsys):
     assert len(lm) == 24 and np.shape(lm[0]["covariance"]) == (2, 2)
     for name in ("map", "position_error", "heading_error", "nees"):
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    health = json.loads((out / "health.json").read_text())
+    assert health["covariance_health"]["repairs"] == 0  # the EKF needs no repairs
+    assert health["consistency"]["n_steps_with_update"] > 100 and not health["consistency"]["diverged"]
+    assert "divergence" not in text
+
+
+def test_overconfident_filter_is_flagged_as_diverging(tmp_path, capsys):
+    """Observation noise 100× below the log's: the innovations are persistently too large."""
+    out = tmp_path / "run"
+    code = main(["slam2d", str(EXAMPLE), "--filter", "rspkf", "--seed", "1", "--observation-noise", "0.002,0.0002",
+                 "--association", "known", "--no-figures", "--out", str(out)])
+    assert code == 0
+    assert "flags divergence" in capsys.readouterr().out
+    health = json.loads((out / "health.json").read_text())
+    assert health["consistency"]["diverged"] and health["consistency"]["fraction_outside"] > 0.5
+    assert health["covariance_health"]["checks"] > 0  # the stochastic rule's guard was consulted
 
 
 def test_cli_reports_bad_log_line(tmp_path, capsys):

@@ -115,4 +115,10 @@ def slam2d(log: Path, filter_: str | None, association: str | None, mode: str | 
         click.echo(f"  ATE {metrics['ate_rmse']:.3f} m · final error {metrics['final_position_error']:.3f} m"
                    f" · max error {metrics['position_error']['max']:.3f} m · NEES {nees['time_average']:.2f}"
                    f" (dof 3, {100 * nees['fraction_inside']:.0f}% of steps inside the 95% band)")
+    cons, health = result.consistency, result.covariance_health
+    if cons.get("diverged"):
+        click.echo(f"  warning: the NIS check flags divergence at {len(cons['diverged_steps'])} time stamps "
+                   f"(from t = {cons['diverged_steps'][0]:g} s); see health.json")
+    if health.get("repairs"):
+        click.echo(f"  {health['repairs']} covariance repairs of {health['checks']} checks")
     click.echo(f"results in {folder}")

@@ -44,7 +44,7 @@ class ConsistencyReport:
             "n_steps_with_update": int(valid.sum()),
             "fraction_outside": float(self.outside[valid].mean()) if valid.any() else None,
             "diverged": bool(self.diverged.any()),
-            "diverged_steps": [int(s) for s in steps[self.diverged]],
+            "diverged_steps": [s.item() for s in steps[self.diverged]],
             "nis": [None if not np.isfinite(v) else float(v) for v in self.nis],
             "dof": [int(d) for d in self.dof],
         }

@@ -35,6 +35,8 @@ from numpy.typing import NDArray
 
 from ..datasets.log2d import Log2D
 from ..errors import ParameterError
+from ..eval.consistency import nis_consistency
+from ..filter import CovarianceHealth
 from ..outputs import json_safe
 
 Array = NDArray[np.float64]
@@ -101,6 +103,10 @@ class Slam2DResult:
         associations: one entry per time stamp with observations (matched, new, discarded).
         settings: the settings used, with noise values resolved.
         runtime: filter time in seconds (excluding reading and writing), and ``n_observations``.
+        consistency: the NIS divergence check per time stamp with updates
+            (:func:`sigmaslam.eval.consistency.nis_consistency`; NIS and dof summed over the
+            stamp's updates).
+        covariance_health: the covariance repairs the filter needed (checks, repairs, by operation).
     """
 
     times: Array
@@ -113,6 +119,8 @@ class Slam2DResult:
     settings: dict = field(default_factory=dict)
     runtime: float = 0.0
     n_observations: int = 0
+    consistency: dict = field(default_factory=dict)
+    covariance_health: dict = field(default_factory=dict)
 
 
 def _motion_factory(kind: str, wheelbase: float) -> Callable[[float], object]:
@@ -193,11 +201,13 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     kind = log.odometry_kind or "vw"
     make_motion = _motion_factory(kind, s.wheelbase)
     engines: dict[float, SlamEngine] = {}
+    health = CovarianceHealth()  # shared by the engines of every step length
 
     def engine_for(dt: float) -> SlamEngine:
         key = round(dt, 9)
         if key not in engines:
-            engines[key] = SlamEngine(rule, make_motion(key), observation, augmentation, mode=s.mode)
+            engines[key] = SlamEngine(rule, make_motion(key), observation, augmentation, mode=s.mode,
+                                      health=health)
         return engines[key]
 
     Q = np.diag(np.square(s.control_noise))
@@ -218,6 +228,8 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     poses = np.empty((times.size, 3))
     covs = np.empty((times.size, 3, 3))
     decisions: list[dict] = []
+    nis = np.full(times.size, np.nan)
+    nis_dof = np.zeros(times.size, dtype=int)
     command: Array | None = None
     t_prev = float(times[0])
     started = time.perf_counter()
@@ -251,7 +263,9 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
                 a = chooser(z, zhat, C, R, residual=observation.residual, p_match=s.p_match, p_new=s.p_new)
             if a.pairs:
                 ids = [current[j] for _, j in a.pairs]
-                state, _ = eng.update(state, ids, z[[i for i, _ in a.pairs]], R)
+                state, records = eng.update(state, ids, z[[i for i, _ in a.pairs]], R)
+                nis[k] = sum(float(r.nis) for r in records)
+                nis_dof[k] = sum(int(np.size(r.innovation)) for r in records)
             if a.new:
                 new_ids = list(range(len(names), len(names) + len(a.new)))
                 names += [str(obs_ids[i0 + i]) if known_ids else f"L{n}" for n, i in zip(new_ids, a.new)]
@@ -279,6 +293,7 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
         times=times, poses=poses, covariances=covs, landmark_ids=[names[i] for i in lids], landmarks=lm,
         landmark_covariances=lm_cov, associations=decisions, settings=s.to_dict(), runtime=runtime,
         n_observations=int(log.observation_t.size),
+        consistency=nis_consistency(nis, nis_dof).as_dict(steps=times), covariance_health=health.as_dict(),
     )
 
 
@@ -374,7 +389,8 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
     """Write the result folder atomically and return its path.
 
     Contents: ``trajectory.tum`` (z = 0), ``map.json``, ``associations.json``, ``settings.json``,
-    ``metrics.json`` when the log has truth, and ``figures/*.png``.
+    ``health.json`` (covariance repairs and the NIS divergence check), ``metrics.json`` when the log
+    has truth, and ``figures/*.png``.
     """
     from ..outputs import atomic_output_dir
 
@@ -389,6 +405,8 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
         _dump(tmp / "settings.json", {"log": log.source, **result.settings,
                                       "runtime_s": result.runtime, "n_steps": int(result.times.size),
                                       "n_observations": result.n_observations})
+        _dump(tmp / "health.json", {"covariance_health": result.covariance_health,
+                                    "consistency": result.consistency})
         if metrics is not None:
             _dump(tmp / "metrics.json", metrics)
         if figures:
