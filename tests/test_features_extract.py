@@ -264,3 +264,20 @@ def test_local_planes_match_a_direct_eigen_decomposition(court):
             np.testing.assert_allclose(local.eigenvalues[k], w, rtol=1e-6, atol=1e-9)
             if w[1] > 10 * w[0] + 1e-9:
                 assert abs(abs(local.normal[k] @ V[:, 0]) - 1.0) < 1e-6
+
+
+def test_range_bands_are_the_sorted_bands_with_and_without_ties():
+    from sigmaslam.features.noise import _range_bands
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n, bands = int(rng.integers(80, 3000)), int(rng.integers(1, 12))
+        r = rng.random(n) * 30.0
+        if trial % 2:
+            r = np.round(r, 1)  # many ties, some across band boundaries
+        ids = np.sort(rng.choice(10 * n, n, replace=False))
+        want = np.array_split(ids[np.argsort(r, kind="stable")], bands)
+        got = _range_bands(ids, r, bands)
+        assert len(got) == len(want) == bands
+        for a, b in zip(want, got):
+            np.testing.assert_array_equal(np.sort(a), np.sort(b))

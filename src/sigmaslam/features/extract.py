@@ -581,7 +581,8 @@ def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
     """Convex hull of a segment in plane coordinates, lifted back onto the plane; and its area."""
     e1, e2 = fit.eigenvectors[m, :, 2], fit.eigenvectors[m, :, 1]
     c = fit.centroid[m]
-    uv = np.stack([(points - c) @ e1, (points - c) @ e2], axis=1)
+    q = points - c
+    uv = np.stack([q @ e1, q @ e2], axis=1)
     try:
         hull = ConvexHull(uv)
     except (QhullError, ValueError):

@@ -15,6 +15,7 @@ the local fit's lost degrees of freedom, made non-decreasing with range and inte
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,24 @@ IntArray = NDArray[np.int64]
 
 #: points whose local normal makes |nᵀu| at least this with the beam estimate σ_r
 FACING = 0.5
+
+
+def _range_bands(ids: IntArray, r: Array, bands: int) -> list[IntArray]:
+    """``np.array_split(ids[argsort(r, stable)], bands)`` as sets (the order inside a band is not
+    kept): by partition around the band boundaries, O(n); by the stable sort when a range value
+    is tied across a boundary, so the bands are always the sorted ones."""
+    n = len(ids)
+    sizes = np.full(bands, n // bands)
+    sizes[: n % bands] += 1
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    inner = edges[1:-1]
+    order = np.argpartition(r, inner) if len(inner) else np.arange(n)
+    rs = r[order]
+    for lo, hi in pairwise(edges):
+        if hi < n and lo < hi and rs[lo:hi].max() >= rs[hi]:
+            order = np.argsort(r, kind="stable")  # a tie at a boundary
+            break
+    return [ids[order[lo:hi]] for lo, hi in pairwise(edges)]
 
 
 @dataclass
@@ -60,8 +79,7 @@ class RangeNoise:
             return cls(np.full(len(points), floor), beam, floor)
         k = float(np.median(local.count[ok]))
         scale = 1.0 / np.sqrt(max(k - 3.0, 1.0) / k)
-        ok = ok[np.argsort(r[ok], kind="stable")]
-        parts = np.array_split(ok, bands)
+        parts = _range_bands(ok, r[ok], bands)
         centre = np.array([np.median(r[b]) for b in parts])
         level = np.array([np.quantile(local.rms[b] / cos[b], quantile) for b in parts]) * scale
         level = np.maximum.accumulate(np.maximum(level, floor))
