@@ -100,7 +100,7 @@ def test_kalman_update_equals_the_textbook_form():
     Pxz, S, nu = 0.1 * rng.standard_normal((n, k)), spd(rng, k), rng.standard_normal(k)
     K = Pxz @ np.linalg.inv(S)
     x_ref, P_ref = x + K @ nu, symmetrize(P) - K @ S @ K.T
-    status, nis, log_det = compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, 1e-12)
+    status, nis, log_det = compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, False, 1e-12)
     assert status == compiled.UPDATE_OK
     np.testing.assert_allclose(x, x_ref, atol=1e-12)
     np.testing.assert_allclose(P, P_ref, atol=1e-12)
@@ -122,7 +122,7 @@ def test_kalman_update_failures_write_nothing(case, status):
     else:
         nu[0] = np.nan
     x0, P0 = x.copy(), P.copy()
-    assert compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, 1e-12)[0] == status
+    assert compiled.kalman_update(x, P, Pxz, S, nu, 1e8, NONE, False, 1e-12)[0] == status
     assert np.array_equal(x, x0) and np.array_equal(P, P0)
 
 
@@ -130,11 +130,17 @@ def test_kalman_update_asks_for_joseph_where_the_standard_form_would_be_indefini
     # a gain that removes slightly more than the prior variance of x_0: P_00 − K S Kᵀ < 0
     P, x = np.eye(3), np.zeros(3)
     Pxz, S = np.array([[1.0 + 1e-6], [0.0], [0.0]]), np.array([[1.0]])
-    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, np.arange(3), 1e-12)[0]
+    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, NONE, True, 1e-12)[0]
     assert status == compiled.UPDATE_ILL_CONDITIONED
     assert np.array_equal(P, np.eye(3)) and not x.any()
-    assert compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, NONE, 1e-12)[0] == compiled.UPDATE_OK
+    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, NONE, False, 1e-12)[0]
+    assert status == compiled.UPDATE_OK
     assert P[0, 0] < 0  # what the check prevents
+    P, x = np.eye(3), np.zeros(3)  # the same through explicit indices
+    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, np.array([0, 2]), False, 1e-12)[0]
+    assert status == compiled.UPDATE_ILL_CONDITIONED
+    status = compiled.kalman_update(x, P, Pxz, S, np.array([0.5]), 1e8, np.array([1, 2]), False, 1e-12)[0]
+    assert status == compiled.UPDATE_OK
 
 
 def test_numpy_update_detects_the_same_cancellation():

@@ -100,7 +100,8 @@ def test_settings_errors(example):
 
 
 def test_cli_refuses_a_tiny_max_dt_in_one_line(tmp_path, capsys):
-    code = main(["slam2d", str(EXAMPLE), "--filter", "ekf", "--max-dt", "1e-300", "--out", str(tmp_path / "r")])
+    code = main(["slam2d", str(EXAMPLE), "--filter", "ekf", "--max-dt", "1e-300",
+                 "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err
     assert code != 0 and "max_dt" in err and "Traceback" not in err
     assert not (tmp_path / "r").exists()
@@ -135,8 +136,9 @@ def test_cli_writes_trajectory_map_metrics_and_figures(tmp_path, capsys):
 def test_overconfident_filter_is_flagged_as_diverging(tmp_path, capsys):
     """Observation noise 100× below the log's: the innovations are persistently too large."""
     out = tmp_path / "run"
-    code = main(["slam2d", str(EXAMPLE), "--filter", "rspkf", "--seed", "1", "--observation-noise", "0.002,0.0002",
-                 "--association", "known", "--no-figures", "--out", str(out)])
+    code = main(["slam2d", str(EXAMPLE), "--filter", "rspkf", "--seed", "1",
+                 "--observation-noise", "0.002,0.0002", "--association", "known", "--no-figures",
+                 "--out", str(out)])
     assert code == 0
     assert "flags divergence" in capsys.readouterr().out
     health = json.loads((out / "health.json").read_text())

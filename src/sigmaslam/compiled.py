@@ -177,15 +177,15 @@ def symmetric_sum(A, B, C):  # pragma: no cover - compiled
 
 
 @_jit()
-def kalman_update(x, P, Pxz, S, nu, max_condition, check, rtol):  # pragma: no cover - compiled
+def kalman_update(x, P, Pxz, S, nu, max_condition, check, check_all, rtol):  # pragma: no cover
     """In place ``x += K ν``, ``P ← sym(P) − K S Kᵀ`` with ``K = P_xz S⁻¹`` (eqs 11-13).
 
     Through ``S = L Lᵀ``: ``W = P_xz L⁻ᵀ``, ``K ν = W (L⁻¹ ν)`` and ``K S Kᵀ = W Wᵀ``; only the
     upper triangle of ``P`` is computed and mirrored. Returns ``(status, NIS, log det S)``; on any
     status but :data:`UPDATE_OK` nothing is written: S not PD, a NaN, or
     :data:`UPDATE_ILL_CONDITIONED` (the Joseph form is called for) when the condition number of S
-    exceeds ``max_condition`` or the block ``P_cc − W_c W_cᵀ`` of the components ``check`` would not be
-    PSD up to ``rtol`` (cancellation).
+    exceeds ``max_condition`` or the block ``P_cc − W_c W_cᵀ`` of the components ``check`` (all of
+    them with ``check_all``) would not be PSD up to ``rtol`` (cancellation).
     """
     n, k = Pxz.shape
     L = np.zeros((k, k))
@@ -218,14 +218,16 @@ def kalman_update(x, P, Pxz, S, nu, max_condition, check, rtol):  # pragma: no c
             finite = finite and np.isfinite(W[r, i])
     if not finite:
         return UPDATE_NOT_FINITE, 0.0, 0.0
-    c = check.shape[0]
+    c = n if check_all else check.shape[0]
     if c > 0:
         C = np.empty((c, c))
         for a in range(c):
+            ia = a if check_all else check[a]
             for b in range(a, c):
-                s = 0.5 * (P[check[a], check[b]] + P[check[b], check[a]])
+                ib = b if check_all else check[b]
+                s = 0.5 * (P[ia, ib] + P[ib, ia])
                 for i in range(k):
-                    s -= W[check[a], i] * W[check[b], i]
+                    s -= W[ia, i] * W[ib, i]
                 C[a, b] = s
                 C[b, a] = s
         if not _is_psd(C, rtol):

@@ -46,6 +46,7 @@ JOSEPH_CONDITION = 1e8
 DEFINITENESS_RTOL = 1e-12
 DEFINITENESS_CHECK_MAX = 64
 _NO_INDICES = np.zeros(0, dtype=np.intp)
+_F64 = np.dtype(np.float64)
 LOG_2PI = float(np.log(2.0 * np.pi))
 SYMMETRIC_RULES = (Linearization, Unscented, Cubature, StochasticIntegration)
 NEVER_INDEFINITE = (Linearization, Cubature)
@@ -69,7 +70,7 @@ class CovarianceHealth:
         return {"checks": self.checks, "repairs": self.repairs, "by_operation": dict(self.by_operation)}
 
 
-@dataclass
+@dataclass(slots=True)
 class UpdateRecord:
     """What a measurement update saw: innovation ``ν = z ⊖ ẑ``, its covariance ``S = P_zz + R``,
     the normalized innovation squared ``NIS = νᵀ S⁻¹ ν`` and the Gaussian log-likelihood."""
@@ -120,6 +121,8 @@ def _regress_and_guard(
     is returned symmetrized either way.
     """
     guard = _needs_guard(rule, n_input)
+    if not (guard or need_gain):
+        return None, _symmetric_output(rule, Pyy)
     small = Pss.ndim == 2 and max(Pss.shape[0], Pyy.shape[0]) <= compiled.MAX_DIMENSION
     if guard and compiled.AVAILABLE and small:
         ok, gain, Pyy_out, repaired = compiled.regression_guard(
@@ -306,7 +309,7 @@ def update(
     res = rule.transform(h, xs, Pss, residual=residual)
     zhat, Pzz, Psz = res.mean, res.cov, res.cross
     k = zhat.shape[-1]
-    fast = compiled.AVAILABLE and not batched and joseph is not True and x.dtype == P.dtype == np.float64
+    fast = compiled.AVAILABLE and not batched and joseph is not True and x.dtype is _F64 and P.dtype is _F64
     z = _measurement(z, lead, k, check=not fast)  # the compiled update checks ν itself
 
     # gain = P_ss⁻¹ P_sz = H_sᵀ of the statistical linearization
@@ -320,11 +323,11 @@ def update(
     nu = residual(z, zhat) if residual is not None else z - zhat
     if fast:
         auto = joseph == "auto"
-        check = (s if s is not None else np.arange(n)) if auto and Pss.shape[-1] <= DEFINITENESS_CHECK_MAX \
-            else _NO_INDICES
+        check = auto and Pss.shape[-1] <= DEFINITENESS_CHECK_MAX
         status, nis, log_det = compiled.kalman_update(
             x, P, np.ascontiguousarray(Pxz), S, np.ascontiguousarray(nu, dtype=float),
-            JOSEPH_CONDITION if auto else np.inf, check, DEFINITENESS_RTOL)
+            JOSEPH_CONDITION if auto else np.inf, s if check and s is not None else _NO_INDICES,
+            check and s is None, DEFINITENESS_RTOL)
         if status == compiled.UPDATE_OK:
             loglik = -0.5 * (nis + log_det + k * LOG_2PI)
             return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)

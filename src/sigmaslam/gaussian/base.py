@@ -31,7 +31,7 @@ MeanFunction = Callable[[Array, Array], Array]
 Function = Callable[[Array], Array]
 
 
-@dataclass
+@dataclass(slots=True)
 class TransformResult:
     """Moments of ``y = f(x)``; unpacks as ``m_y, P_y, P_xy = result``.
 
