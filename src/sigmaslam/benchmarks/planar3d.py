@@ -9,7 +9,8 @@ On a synthetic campus sequence generated into a temporary folder:
    in scans per second (the target is ≥ 30 scans/s on 2 cores), in one process (``workers=0``)
    and with the default worker processes reading and extracting ahead while the filter runs.
    Read and extract times are measured where they run (in the workers, which share the CPUs with
-   the filter, so they are wall times under that load); scans/s is wall clock, end to end.
+   the filter, so they are wall times under that load); scans/s is wall clock, end to end, the
+   median (and best) of three runs; the stage times are the median run's.
 """
 
 from __future__ import annotations
@@ -68,19 +69,25 @@ def run(quick: bool = False) -> str:
         table1 = _table(["filter", "mode", "scans", "planes at end", "filter ms/scan (mean)", "max ms",
                          "× EKF partial (same scans)", "max pos. err [m]"], rows)
 
-        # end to end, streaming the folder (read + extract + filter), RSPKF N_max = 10
+        # end to end, streaming the folder (read + extract + filter), RSPKF N_max = 10; repeated, as
+        # a shared 2-core machine makes single runs vary by tens of percent
         e2e = []
         auto = resolve_workers(ds, None)
+        repeat = 1 if quick else 3
         for name, workers in (("rspkf", 0), ("rspkf", auto), ("ekf", auto)):
-            t0 = time.perf_counter()
-            r = run_planar_slam(ds, name, settings=SlamSettings(n_max=10), workers=workers)
-            wall = time.perf_counter() - t0
+            runs = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                r = run_planar_slam(ds, name, settings=SlamSettings(n_max=10), workers=workers)
+                runs.append((len(r.scans) / (time.perf_counter() - t0), r))
+            runs.sort(key=lambda v: v[0])
+            rate, r = runs[len(runs) // 2]  # the median run's stage times
             tm = r.timings
             e2e.append([name, str(workers), str(len(r.scans)), f"{np.mean(tm['read']) * 1e3:.1f}",
                         f"{np.mean(tm['extract']) * 1e3:.1f}", f"{np.mean(tm['filter']) * 1e3:.1f}",
-                        f"{len(r.scans) / wall:.1f}"])
+                        f"{rate:.1f}", f"{runs[-1][0]:.1f}", " ".join(f"{v:.1f}" for v, _ in runs)])
         table2 = _table(["filter", "workers", "scans", "read ms/scan", "extract ms/scan", "filter ms/scan",
-                         "scans/s end to end"], e2e)
+                         "scans/s end to end (median)", "best", f"all {repeat} runs"], e2e)
     return (f"### planar3d: planar SLAM on the synthetic campus ({n_scans} scans, seed 0)\n\n"
             f"Filter time per scan (planes extracted once, {t_extract * 1e3:.1f} ms/scan; full mode "
             f"compared on the first {n_full} scans):\n\n{table1}\n\n"
