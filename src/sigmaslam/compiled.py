@@ -81,6 +81,16 @@ def _cholesky_lower(A, L):  # pragma: no cover - compiled
 
 
 @_jit()
+def _forward_substitute(L, b, out):  # pragma: no cover - compiled
+    """``out = L⁻¹ b`` for lower-triangular ``L`` (vectors may be strided views)."""
+    for i in range(b.shape[0]):
+        s = b[i]
+        for p in range(i):
+            s -= L[i, p] * out[p]
+        out[i] = s / L[i, i]
+
+
+@_jit()
 def sigma_points(m, P, xi, X, dX):  # pragma: no cover - compiled
     """Points ``χ_i = m + S ξ_i`` (eq 3) into ``X`` and their deviations ``S ξ_i`` into ``dX``
     (both ``(N, n)``), with ``S`` the lower Cholesky factor of ``P``. Returns False (outputs
@@ -198,18 +208,10 @@ def kalman_update(x, P, Pxz, S, nu, max_condition, check, check_all, rtol):  # p
     if (dmax / dmin) ** 2 > max_condition:
         return UPDATE_ILL_CONDITIONED, 0.0, 0.0
     white = np.empty(k)  # L⁻¹ ν
-    for i in range(k):
-        s = nu[i]
-        for p in range(i):
-            s -= L[i, p] * white[p]
-        white[i] = s / L[i, i]
+    _forward_substitute(L, nu, white)
     W = np.empty((n, k))  # rows: L⁻¹ P_xz[r]
     for r in range(n):
-        for i in range(k):
-            s = Pxz[r, i]
-            for p in range(i):
-                s -= L[i, p] * W[r, p]
-            W[r, i] = s / L[i, i]
+        _forward_substitute(L, Pxz[r], W[r])
     finite = True
     for i in range(k):
         finite = finite and np.isfinite(white[i])
@@ -299,11 +301,7 @@ def _cholesky_solve(L, B):  # pragma: no cover - compiled
     n, k = B.shape
     X = np.empty((n, k))
     for c in range(k):
-        for i in range(n):
-            s = B[i, c]
-            for p in range(i):
-                s -= L[i, p] * X[p, c]
-            X[i, c] = s / L[i, i]
+        _forward_substitute(L, B[:, c], X[:, c])
         for i in range(n - 1, -1, -1):
             s = X[i, c]
             for p in range(i + 1, n):
