@@ -498,3 +498,40 @@ def describe() -> str:
     if AVAILABLE:
         return f"compiled kernels (numba {numba.__version__})"
     return "numpy only (numba not installed)" if numba is None else "numpy only (kernels switched off)"
+
+
+@_jit()
+def central_difference_points(m, h, X):  # pragma: no cover - compiled
+    """``X (2n + 1, n)``: ``m``, then ``m + h_i e_i``, then ``m − h_i e_i`` (central differences)."""
+    n = m.shape[0]
+    for r in range(2 * n + 1):
+        for j in range(n):
+            X[r, j] = m[j]
+    for i in range(n):
+        X[1 + i, i] += h[i]
+        X[1 + n + i, i] -= h[i]
+
+
+@_jit()
+def linearized_moments(diff, h, P, J, P_y, P_xy):  # pragma: no cover - compiled
+    """EKF moments from central differences ``diff (n, k) = f(m + h_i e_i) ⊖ f(m − h_i e_i)``:
+    ``J = diffᵀ / 2h`` into ``J (k, n)``, ``P_xy = P Jᵀ`` and ``P_y = J P Jᵀ`` (symmetric)."""
+    n, k = diff.shape
+    for i in range(n):
+        for a in range(k):
+            J[a, i] = diff[i, a] / (2.0 * h[i])
+    for r in range(n):
+        for a in range(k):
+            s = 0.0
+            for i in range(n):
+                s += P[r, i] * J[a, i]
+            P_xy[r, a] = s
+    for a in range(k):
+        for b in range(a, k):
+            s = 0.0
+            for i in range(n):
+                s += J[a, i] * P_xy[i, b]
+            P_y[a, b] = s
+    for a in range(k):
+        for b in range(a + 1, k):
+            P_y[b, a] = P_y[a, b]
