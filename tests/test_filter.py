@@ -209,3 +209,23 @@ def test_covariance_stays_exactly_symmetric():
                                                    np.arctan2(X[:, 4] - X[:, 1], X[:, 3] - X[:, 0])], axis=1),
                    np.array([3.0, 0.2]), np.diag([0.1, 0.01]), indices=[0, 1, 2, 3, 4])
             assert np.array_equal(P, P.T)
+
+
+@pytest.mark.parametrize("rule", rules(), ids=repr)
+@pytest.mark.parametrize("bad", ["z", "R", "z_and_indefinite_S"])
+def test_update_rejects_non_finite_inputs_and_leaves_the_state_alone(rule, bad):
+    from sigmaslam.errors import ParameterError
+
+    rng = np.random.default_rng(5)
+    x, P = random_state(rng, 4)
+    z, R = np.array([0.3, -0.2]), 0.1 * np.eye(2)
+    if bad in ("z", "z_and_indefinite_S"):
+        z[1] = np.nan
+    if bad == "R":
+        R[0, 1] = np.inf
+    if bad == "z_and_indefinite_S":
+        R = np.diag([1.0, -1e3])  # S = P_zz + R is not positive definite either
+    x0, P0 = x.copy(), P.copy()
+    with pytest.raises(ParameterError, match="NaN or Inf"):
+        update(rule, x, P, lambda X: X[:, :2], z, R)
+    assert np.array_equal(x, x0) and np.array_equal(P, P0)

@@ -331,8 +331,7 @@ def update(
         if status == compiled.UPDATE_OK:
             loglik = -0.5 * (nis + log_det + k * LOG_2PI)
             return UpdateRecord(nu, S, nis, loglik, zhat, res.n_iterations)
-        if status == compiled.UPDATE_NOT_FINITE:
-            _measurement(z, lead, k)  # raises for a NaN in z
+        _measurement(z, lead, k)  # the numpy path follows: raise for a NaN in z first
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
