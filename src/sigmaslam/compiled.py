@@ -4,12 +4,20 @@ A filter step on a small state is a few dozen numpy calls on arrays of a few doz
 cost is the ~1 µs of dispatch per call, not arithmetic. These kernels fuse such groups into one
 call each:
 
-* :func:`sigma_points` — Cholesky ``S Sᵀ = P`` and the points ``χ_i = m + S ξ_i`` (eq 3);
-* :func:`moments` / :func:`centred_moments` — the weighted reduction of eq 4;
-* :func:`kalman_update` — the Cholesky-based gain and ``x⁺ = x⁻ + K ν``, ``P⁺ = P⁻ − K S Kᵀ``
-  (eqs 11-13), in place;
+* :func:`sigma_points` / :func:`sigma_points_batch` — Cholesky ``S Sᵀ = P`` and the points
+  ``χ_i = m + S ξ_i`` (eq 3);
+* :func:`moments` / :func:`centred_moments` / :func:`moments_batch` — the weighted reduction of
+  eq 4;
+* :func:`central_difference_points` / :func:`linearized_moments` — the EKF's numerical Jacobian
+  and ``J P Jᵀ``, ``P Jᵀ``;
 * :func:`gram_schmidt_q` — the orthogonal factor of a QR with positive ``diag R``, which for a
-  standard-normal matrix is a Haar-random orthogonal matrix (Algorithm 1, step 2).
+  standard-normal matrix is a Haar-random orthogonal matrix (Algorithm 1, step 2);
+  :func:`stochastic_points` and :func:`draw_estimates` — the stacked point set of ``N`` draws and
+  the per-draw estimates with the error estimate (steps 3-6);
+* :func:`symmetric_sum` — ``sym(P_y + noise)`` with a finiteness check of the noise;
+* :func:`regression_guard` — the regression gain and the PSD guard of the conditional covariance;
+* :func:`kalman_update` — the Cholesky-based gain and ``x⁺ = x⁻ + K ν``, ``P⁺ = P⁻ − K S Kᵀ``
+  (eqs 11-13), in place.
 
 Each kernel reports failure (a matrix that is not positive definite, a NaN) through a status
 instead of raising, and then leaves its inputs untouched, so the caller falls back to the checked
