@@ -123,6 +123,7 @@ def test_cli_writes_trajectory_map_metrics_and_figures(tmp_path, capsys):
     settings = json.loads((out / "settings.json").read_text())
     assert settings["filter"] == "ekf" and settings["association"] == "jcbb"
     assert settings["observation_noise"] == [0.2, 0.02]  # config value, not the log's NOISE
+    assert {"sigmaslam", "python", "numpy", "numerics"} <= set(settings["software"])
     lm = json.loads((out / "map.json").read_text())["landmarks"]
     assert len(lm) == 24 and np.shape(lm[0]["covariance"]) == (2, 2)
     for name in ("map", "position_error", "heading_error", "nees"):

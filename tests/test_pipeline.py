@@ -126,3 +126,7 @@ def test_consistency_and_repairs_are_reported(loop, tmp_path):
     info = json.loads((tmp_path / "bad" / "run.json").read_text())
     assert info["consistency"]["diverged"] and info["summary"]["diverged"]
     assert "covariance_repairs" in info["summary"]
+    from sigmaslam import __version__, compiled
+
+    assert info["software"]["sigmaslam"] == __version__
+    assert info["software"]["numerics"] == compiled.describe()

@@ -128,3 +128,16 @@ def safe_child(root: str | os.PathLike[str], name: str) -> Path:
     if root_p != child and root_p not in child.parents:
         raise SigmaslamError(f"refusing to write outside the output folder: {name!r}")
     return child
+
+
+def software_versions() -> dict:
+    """What produced a result: sigmaslam, Python and numpy versions and the numerical backend
+    (compiled kernels or numpy only), for the ``run.json`` / ``settings.json`` of every run."""
+    import platform
+
+    import numpy as np
+
+    from . import __version__, compiled
+
+    return {"sigmaslam": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "numerics": compiled.describe()}

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..datasets.trajectory import write_kitti, write_tum
 from ..eval.plots import save_figure
-from ..outputs import atomic_output_dir
+from ..outputs import atomic_output_dir, software_versions
 from .constraints import constraint_summary
 from .figures import figure_errors, figure_map, figure_odometry_error, landmark_polygons
 
@@ -119,7 +119,8 @@ def write_run_files(result, folder: Path, figures: bool = True) -> None:
                                 "constraints_summary": constraint_summary(result.constraints),
                                 "consistency": result.consistency,
                                 "covariance_health": result.covariance_health,
-                                "constraints": [c.to_dict() for c in result.constraints]})
+                                "constraints": [c.to_dict() for c in result.constraints],
+                                "software": software_versions()})
     if result.metrics:
         _json(folder / "metrics.json", result.metrics)
     if figures:

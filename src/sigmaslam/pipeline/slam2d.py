@@ -37,7 +37,7 @@ from ..datasets.log2d import Log2D
 from ..errors import ParameterError
 from ..eval.consistency import nis_consistency
 from ..filter import CovarianceHealth
-from ..outputs import json_safe
+from ..outputs import json_safe, software_versions
 
 Array = NDArray[np.float64]
 
@@ -404,7 +404,8 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
         _dump(tmp / "associations.json", result.associations)
         _dump(tmp / "settings.json", {"log": log.source, **result.settings,
                                       "runtime_s": result.runtime, "n_steps": int(result.times.size),
-                                      "n_observations": result.n_observations})
+                                      "n_observations": result.n_observations,
+                                      "software": software_versions()})
         _dump(tmp / "health.json", {"covariance_health": result.covariance_health,
                                     "consistency": result.consistency})
         if metrics is not None:
