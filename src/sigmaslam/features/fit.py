@@ -119,8 +119,10 @@ def fit_planes_labelled(points: ArrayLike, labels: ArrayLike, n_labels: int) -> 
     has = first >= 0
     origin = np.zeros((n_labels, 3))
     origin[has] = np.take(p, first[has], axis=0)
-    # (3, K): contiguous rows for bincount
-    qT = np.ascontiguousarray((np.take(p, keep, axis=0) - np.take(origin, lab, axis=0)).T)
+    # (3, K): one contiguous row per coordinate, for bincount
+    qT = np.empty((3, len(keep)))
+    for i in range(3):
+        np.subtract(p[:, i][keep], origin[:, i][lab], out=qT[i])
     total = np.stack([np.bincount(lab, qT[i], minlength=n_labels) for i in range(3)], axis=1)
     second = np.empty((n_labels, 3, 3))
     for i in range(3):
