@@ -131,7 +131,10 @@ def parse_fixed_width(text: str) -> NDArray[np.float64] | None:
     inner_flat = np.tile(inner, n)
     if (inner_flat[1:] & body[:-1] & (~body[1:] | minus.reshape(-1)[1:])).any():
         return None  # a space or a minus after the number has begun
-    mantissa = (value.reshape(rows) * digit).astype(np.float64) @ power  # exact integers
+    # the digits times their powers of ten: exact integers (in float32 too below 10^7 = 2^23.3)
+    small = bool(np.all(ends_a - starts <= 7))
+    kind = np.float32 if small else np.float64
+    mantissa = ((value.reshape(rows) * digit).astype(kind) @ power.astype(kind)).astype(np.float64)
     out = mantissa / 10.0 ** (ends_a - dots)
     neg = np.flatnonzero(minus.reshape(-1))
     out[neg // width, field[neg % width]] *= -1.0

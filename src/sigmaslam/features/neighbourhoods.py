@@ -235,7 +235,8 @@ class GridMoments:
         flat = index.reshape(-1)
         cells = np.flatnonzero(flat >= 0)
         self.origin = points.mean(axis=0) if len(points) else np.zeros(3)
-        qT = (np.take(points, flat[cells], axis=0) - self.origin).T
+        at = flat[cells]
+        qT = np.stack([points[:, k][at] - self.origin[k] for k in range(3)])
         # channel-first (10, rows + 1, cols + 1): a window's sums are four column gathers
         g = np.zeros((10, self.rows * self.cols))
         g[0, cells] = 1.0
