@@ -87,9 +87,9 @@ def cast(scene: Scene, dirs: np.ndarray, max_range: float, rng: np.random.Genera
     ident = np.full(n, -2, dtype=int)
     for k, r in enumerate(scene.rects):
         nr = dirs @ r.normal
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # rays parallel to the plane: inf · 0
             t = (r.c @ r.normal) / nr
-        p = t[:, None] * dirs - r.c
+            p = t[:, None] * dirs - r.c
         hit = (t > 0) & (np.abs(p @ r.u) <= r.a) & (np.abs(p @ r.v) <= r.b) & (t < best)
         best[hit], ident[hit] = t[hit], k
     for c in scene.cylinders:
@@ -129,7 +129,7 @@ def scan_scene(
     t, ident = cast(scene, dirs, max_range, rng)
     valid = np.isfinite(t)
     t = t + rng.normal(0.0, noise, len(t))
-    pts = (t[:, None] * dirs)[valid]
+    pts = t[valid, None] * dirs[valid]
     planes = []
     for r in scene.rects:
         n = r.normal

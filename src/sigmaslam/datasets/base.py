@@ -46,7 +46,7 @@ def check_range_limits(min_range: float, max_range: float) -> None:
 def range_mask(points: Array, min_range: float, max_range: float) -> NDArray[np.bool_]:
     """Which points are finite, not at the origin and within ``[min_range, max_range]`` metres."""
     check_range_limits(min_range, max_range)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):  # a 1e308 coordinate is dropped, not warned
         r = np.linalg.norm(points, axis=1)
         return np.isfinite(r) & (r > 0.0) & (r >= min_range) & (r <= max_range)
 

@@ -28,10 +28,11 @@ def detect_grid(points: NDArray[np.float64], min_cols: int = 8, min_rows: int = 
     n = p.shape[0]
     if n < min_cols * min_rows:
         return None
-    r = np.linalg.norm(p, axis=1)
-    has_dir = r > 0.0
-    u = p / np.where(has_dir, r, 1.0)[:, None]
-    cos = np.einsum("ij,ij->i", u[1:], u[:-1])
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd coordinates: no direction, no jump
+        r = np.linalg.norm(p, axis=1)
+        has_dir = (r > 0.0) & np.isfinite(r)
+        u = p / np.where(has_dir, r, 1.0)[:, None]
+        cos = np.einsum("ij,ij->i", u[1:], u[:-1])
     jump = (cos < np.cos(SWEEP_JUMP_ANGLE)) & has_dir[1:] & has_dir[:-1]
     starts = np.flatnonzero(jump) + 1  # index of the first point of each new sweep
     if starts.size < min_rows - 1:
