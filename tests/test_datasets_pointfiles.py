@@ -74,6 +74,17 @@ def test_bad_point_files(tmp_path):
         read_point_file(tmp_path / "e.ply")
 
 
+@pytest.mark.parametrize("dtype", [np.complex128, np.bool_, "U3"])
+def test_npy_of_complex_boolean_or_text_values_is_refused(tmp_path, dtype):
+    np.save(tmp_path / "c.npy", np.ones((10, 3), dtype=dtype))
+    with pytest.raises(InputError, match="real numeric array"):
+        read_point_file(tmp_path / "c.npy")
+    rec = np.zeros(10, dtype=[("x", np.complex64), ("y", float), ("z", float)])
+    np.save(tmp_path / "s.npy", rec)
+    with pytest.raises(InputError, match="plain real numbers"):
+        read_point_file(tmp_path / "s.npy")
+
+
 def test_point_folder_with_poses(tmp_path):
     for k, n in enumerate([5, 1, 12]):
         np.save(tmp_path / f"cloud_{n}.npy", P + k)

@@ -38,6 +38,11 @@ def _finish(path, xyz: Array, grid: tuple[int, int] | None, intensity: Array | N
                       None if intensity is None else np.asarray(intensity, dtype=float)[keep])
 
 
+def _is_real(dtype: np.dtype) -> bool:
+    """Integer or floating point (not complex, bool, string or object)."""
+    return np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)
+
+
 def _read_npy(path: Path) -> tuple[Array, tuple[int, int] | None]:
     try:
         arr = np.load(path, allow_pickle=False)
@@ -46,11 +51,11 @@ def _read_npy(path: Path) -> tuple[Array, tuple[int, int] | None]:
     if arr.dtype.names:
         if not {"x", "y", "z"} <= set(arr.dtype.names):
             raise InputError(path, f"structured array without x, y, z fields: {arr.dtype.names}")
-        if not all(arr.dtype[f].shape == () and np.issubdtype(arr.dtype[f], np.number) for f in "xyz"):
-            raise InputError(path, "structured array whose x, y, z fields are not plain numbers")
+        if not all(arr.dtype[f].shape == () and _is_real(arr.dtype[f]) for f in "xyz"):
+            raise InputError(path, "structured array whose x, y, z fields are not plain real numbers")
         arr = np.stack([arr["x"], arr["y"], arr["z"]], axis=-1)
-    if not np.issubdtype(arr.dtype, np.number):
-        raise InputError(path, f"expected a numeric array, got dtype {arr.dtype}")
+    if not _is_real(arr.dtype):
+        raise InputError(path, f"expected a real numeric array, got dtype {arr.dtype}")
     if arr.ndim == 3 and arr.shape[2] >= 3:
         return arr[..., :3].astype(float).reshape(-1, 3), (arr.shape[0], arr.shape[1])
     if arr.ndim == 2 and arr.shape[1] >= 3:
