@@ -78,7 +78,9 @@ def test_fixed_width_fast_path_is_exact_and_falls_back_on_anything_else():
                  "--1.0\n -1.0\n", " -1.0\n- 1.0\n", "  1.0\n1 1.0\n",
                  "1.0\t2.0\n1.0\t2.0\n", "1.0 nan\n1.0 2.0\n", "1.0 2.0\n# c\n1.0 2.0\n",
                  "1234567890123456.0\n1234567890123456.0\n",  # more digits than a float holds exactly
-                 "1.0 2.0\n1.0\n2.0\n", "1 2\n3 4\n", "1.0 2.0"):
+                 "1.0 2.0\n1.0\n2.0\n", "1 2\n3 4\n", "1.0 2.0",
+                 "1.0 2.0\n1.0 2.0x1.0 2.0\n",  # a byte other than the newline ending a line
+                 "1.0 2.0\n1.0 2.0x"):
         assert parse_fixed_width(text) is None, text
 
 

@@ -126,7 +126,9 @@ def parse_fixed_width(text: str) -> NDArray[np.float64] | None:
     allowed = digit | space | minus | dot
     if not ((allowed != newline) & (dot == is_dot) & (digit | ~need_digit) & (space | ~need_space)
             & (lead | ~minus)).all():
-        return None  # a character out of place (the last column must be the newline)
+        return None  # a character out of place
+    if not (raw[width - 1::width] == 10).all():
+        return None  # the last column must be the newline, not any other byte
     body = ~space.reshape(-1)
     inner_flat = np.tile(inner, n)
     if (inner_flat[1:] & body[:-1] & (~body[1:] | minus.reshape(-1)[1:])).any():
