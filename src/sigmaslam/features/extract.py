@@ -320,18 +320,38 @@ def grow_regions(graph: csr_matrix, min_points: int) -> IntArray:
 
 # --- step 4: splitting thick segments -------------------------------------------------------------
 
-def _largest_component(edges: tuple[IntArray, IntArray], members: IntArray) -> IntArray:
-    """The members (sorted) forming the largest connected piece of the graph ``edges`` among them."""
-    i, j = edges
-    n = len(members)
-    top = max(int(members[-1]), int(i.max(initial=0)), int(j.max(initial=0))) + 1
-    lut = np.full(top, -1, dtype=np.int64)  # point index -> position in members (or -1)
-    lut[members] = np.arange(n)
-    li, lj = lut[i], lut[j]
-    keep = (li >= 0) & (lj >= 0)
-    sub = csr_matrix((np.ones(int(keep.sum())), (li[keep], lj[keep])), shape=(n, n))
+def _segment_graph(edges: tuple[IntArray, IntArray], members: IntArray) -> tuple[IntArray, IntArray]:
+    """The edges of one segment as positions in its (sorted) ``members``, ordered by the first end."""
+    li, lj = np.searchsorted(members, edges[0]), np.searchsorted(members, edges[1])
+    order = np.argsort(li, kind="stable")
+    return li[order], lj[order]
+
+
+def _largest_component(graph: tuple[IntArray, IntArray], n: int, inside: IntArray) -> IntArray:
+    """The positions (sorted) forming the largest connected piece of ``graph`` among ``inside``.
+
+    ``graph`` is a :func:`_segment_graph` over ``n`` positions and ``inside`` sorted positions;
+    of equal pieces the one holding the smallest position wins (``connected_components`` numbers
+    the pieces in the order of their first node, and the positions outside are isolated nodes).
+    """
+    li, lj = graph
+    mask = np.zeros(n, dtype=bool)
+    mask[inside] = True
+    keep = mask[li] & mask[lj]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(li[keep], minlength=n), out=indptr[1:])
+    sub = csr_matrix((np.ones(int(indptr[-1])), lj[keep], indptr), shape=(n, n))
     _, comp = connected_components(sub, directed=False)
-    return members[comp == np.argmax(np.bincount(comp))]
+    c = comp[inside]
+    return inside[c == np.argmax(np.bincount(c))]
+
+
+def _on_plane(p: Array, sigma_r: Array, beam: Array, normal: Array, offset: float, floor: float,
+              factor: float) -> NDArray[np.bool_]:
+    """``|nᵀp + d| ≤ factor · σ_⊥`` for the points ``p`` of range noise ``sigma_r`` and beams ``beam``
+    (:meth:`RangeNoise.along` on the points' already gathered noise and beams)."""
+    sigma = np.maximum(sigma_r * np.abs(np.einsum("ni,ni->n", np.broadcast_to(normal, p.shape), beam)), floor)
+    return np.abs(p @ normal + offset) <= factor * sigma
 
 
 def split_segment(
@@ -346,9 +366,13 @@ def split_segment(
     inliers, keep the largest connected piece of the inliers as a plane, remove it.
     Deterministic: no random sampling. ``members`` is sorted; ``edges`` are the segment's own.
     """
-    remaining = members
+    n = len(members)
+    graph = _segment_graph(edges, members)
+    alive = np.ones(n, dtype=bool)
+    rem = np.arange(n)  # positions in members of the remaining points
     planes: list[IntArray] = []
-    while len(remaining) >= params.min_points and len(planes) < params.max_planes_per_segment:
+    while len(rem) >= params.min_points and len(planes) < params.max_planes_per_segment:
+        remaining = members[rem]
         p = np.take(points, remaining, axis=0)
         seeds = remaining[np.linspace(0, len(remaining) - 1, min(n_hypotheses, len(remaining))).astype(int)]
         hn = np.take(local.normal, seeds, axis=0)
@@ -358,22 +382,22 @@ def split_segment(
         votes = np.abs(np.take(p, sample, axis=0) @ hn.T + hd) <= tol
         best = int(np.argmax(votes.sum(axis=0)))
         normal, offset = hn[best], hd[best]
+        sigma_r, beam = noise.sigma_r[remaining], np.take(noise.beam, remaining, axis=0)
         for _ in range(2):
-            inl = np.abs(p @ normal + offset) <= params.inlier_factor * noise.along(
-                np.broadcast_to(normal, p.shape), remaining)
+            inl = _on_plane(p, sigma_r, beam, normal, offset, noise.floor, params.inlier_factor)
             if inl.sum() < 3:
                 break
             f = fit_plane(np.take(p, np.flatnonzero(inl), axis=0))
             normal, offset = f.normal[0], f.d[0]
-        inl = np.abs(p @ normal + offset) <= params.inlier_factor * noise.along(
-            np.broadcast_to(normal, p.shape), remaining)
+        inl = _on_plane(p, sigma_r, beam, normal, offset, noise.floor, params.inlier_factor)
         if inl.sum() < params.min_points:
             break
-        piece = _largest_component(edges, remaining[inl])
+        piece = _largest_component(graph, n, rem[inl])
         if len(piece) < params.min_points:
             break
-        planes.append(piece)
-        remaining = np.setdiff1d(remaining, piece, assume_unique=True)
+        planes.append(members[piece])
+        alive[piece] = False
+        rem = np.flatnonzero(alive)
     return planes
 
 
