@@ -162,33 +162,78 @@ def sym3_eigen(S: Array) -> tuple[Array, Array]:
 
 def sym3_eigen_parts(a00: Array, a11: Array, a22: Array, a01: Array, a02: Array,
                      a12: Array) -> tuple[Array, Array]:
-    """:func:`sym3_eigen` from the six distinct entries of each matrix (arrays of shape ``(N,)``)."""
-    q = (a00 + a11 + a22) / 3.0
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    """:func:`sym3_eigen` from the six distinct entries of each matrix (arrays of shape ``(N,)``).
+
+    (Written with in-place operations to spare temporaries; every value is computed by the same
+    operations in the same order as the plain formulas in the comments.)
+    """
+    mul, sub = np.multiply, np.subtract
+    q = a00 + a11
+    q += a22
+    q /= 3.0                                                  # q = (a00 + a11 + a22) / 3
+    t = a01 * a01
+    t += mul(a02, a02)
+    t += mul(a12, a12)
+    t *= 2.0                                                  # 2 p1, p1 = a01² + a02² + a12²
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    p = b00 * b00
+    p += mul(b11, b11)
+    p += mul(b22, b22)
+    p += t
+    p /= 6.0
+    np.sqrt(p, out=p)                                         # p = sqrt((Σ b_ii² + 2 p1) / 6)
     ps = np.where(p > 0, p, 1.0)
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02))
-    r = np.clip(det / (2.0 * ps**3), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    l2 = q + 2.0 * p * np.cos(phi)
-    l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    l1 = 3.0 * q - l0 - l2
-    m00, m11, m22 = a00 - l0, a11 - l0, a22 - l0
+    # det = b00 (b11 b22 − a12²) − a01 (a01 b22 − a12 a02) + a02 (a01 a12 − b11 a02)
+    det = b11 * b22
+    sub(det, mul(a12, a12, out=t), out=det)
+    det *= b00
+    u = a01 * b22
+    sub(u, mul(a12, a02, out=t), out=u)
+    u *= a01
+    det -= u
+    sub(mul(a01, a12, out=u), mul(b11, a02, out=t), out=u)
+    u *= a02
+    det += u
+    ps **= 3
+    ps *= 2.0
+    det /= ps
+    r = np.clip(det, -1.0, 1.0, out=det)                      # r = clip(det / (2 ps³), −1, 1)
+    phi = np.arccos(r, out=r)
+    phi /= 3.0
+    p *= 2.0                                                  # 2p
+    l2 = np.cos(phi, out=t)
+    l2 *= p
+    l2 += q                                                   # λ2 = q + 2p cos(φ)
+    phi += 2.0 * np.pi / 3.0
+    l0 = np.cos(phi, out=phi)
+    l0 *= p
+    l0 += q                                                   # λ0 = q + 2p cos(φ + 2π/3)
+    l1 = mul(q, 3.0, out=q)
+    l1 -= l0
+    l1 -= l2                                                  # λ1 = 3q − λ0 − λ2
+    m00, m11, m22 = sub(a00, l0, out=b00), sub(a11, l0, out=b11), sub(a22, l0, out=b22)
     # the three cross products of the rows of S − λ0 I: r0×r1, r0×r2, r1×r2; the longest one wins
     # (the first of equals, as argmax)
     c0 = (a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01)
     c1 = (a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02)
     c2 = (m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02)
-    n0, n1, n2 = ((c[0] * c[0] + c[1] * c[1]) + c[2] * c[2] for c in (c0, c1, c2))
+
+    def norm2(c: tuple[Array, Array, Array]) -> Array:
+        n = c[0] * c[0]
+        n += mul(c[1], c[1], out=p)
+        n += mul(c[2], c[2], out=p)                           # (c0² + c1²) + c2²
+        return n
+
+    n0, n1, n2 = norm2(c0), norm2(c1), norm2(c2)
     use0 = (n0 >= n1) & (n0 >= n2)
     use1 = ~use0 & (n1 >= n2)
-    nrm = np.sqrt(np.where(use0, n0, np.where(use1, n1, n2)))
+    nrm = np.where(use0, n0, np.where(use1, n1, n2))
+    np.sqrt(nrm, out=nrm)
     degenerate = nrm <= 1e-300
-    nrm = np.where(degenerate, 1.0, nrm)
+    nrm[degenerate] = 1.0
     e0 = np.empty((len(q), 3))
     for k in range(3):
-        e0[:, k] = np.where(use0, c0[k], np.where(use1, c1[k], c2[k])) / nrm
+        np.divide(np.where(use0, c0[k], np.where(use1, c1[k], c2[k])), nrm, out=e0[:, k])
     e0[degenerate] = (0.0, 0.0, 1.0)
     return np.stack([l0, l1, l2], axis=1), e0
 
@@ -303,12 +348,11 @@ def grid_neighbours_of(
     r = window // 2
     rows, cols = index.shape
     where = cell_of_points(index) if where is None else where
+    # one gather from the grid padded by r cells of −1 on every side
+    width = cols + 2 * r
+    padded = np.full((rows + 2 * r, width), -1, dtype=np.int64)
+    padded[r:r + rows, r:r + cols] = index
     ri, ci = np.divmod(where[ids], cols)
     offs = np.arange(-r, r + 1)
-    dr, dc = np.meshgrid(offs, offs, indexing="ij")
-    rr = ri[:, None] + dr.reshape(1, -1)
-    cc = ci[:, None] + dc.reshape(1, -1)
-    inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
-    out = np.full(rr.shape, -1, dtype=np.int64)
-    out[inside] = index[rr[inside], cc[inside]]
-    return out
+    step = (offs[:, None] * width + offs[None, :]).reshape(1, -1)
+    return np.take(padded.reshape(-1), ((ri + r) * width + (ci + r))[:, None] + step)
