@@ -378,19 +378,27 @@ def split_segment(
         hn = np.take(local.normal, seeds, axis=0)
         hd = -np.einsum("mi,mi->m", hn, np.take(local.mean, seeds, axis=0))
         sample = np.linspace(0, len(remaining) - 1, min(MAX_TEST_POINTS, len(remaining))).astype(np.int64)
-        tol = params.inlier_factor * noise.across(hn, remaining[sample])
-        votes = np.abs(np.take(p, sample, axis=0) @ hn.T + hd) <= tol
-        best = int(np.argmax(votes.sum(axis=0)))
-        normal, offset = hn[best], hd[best]
         sigma_r, beam = noise.sigma_r[remaining], np.take(noise.beam, remaining, axis=0)
+        # votes: |p·n + d| ≤ inlier_factor · σ_⊥ (RangeNoise.across), evaluated in place
+        dist = np.take(p, sample, axis=0) @ hn.T
+        dist += hd
+        np.abs(dist, out=dist)
+        tol = np.take(beam, sample, axis=0) @ hn.T
+        np.abs(tol, out=tol)
+        tol *= sigma_r[sample, None]
+        np.maximum(tol, noise.floor, out=tol)
+        tol *= params.inlier_factor
+        votes = np.less_equal(dist, tol).view(np.uint8)
+        best = int(np.argmax(np.add.reduce(votes, axis=0, dtype=np.uint16)))  # ≤ MAX_TEST_POINTS
+        normal, offset = hn[best], hd[best]
         for _ in range(2):
             inl = _on_plane(p, sigma_r, beam, normal, offset, noise.floor, params.inlier_factor)
-            if inl.sum() < 3:
+            if np.count_nonzero(inl) < 3:
                 break
             f = fit_plane(np.take(p, np.flatnonzero(inl), axis=0))
             normal, offset = f.normal[0], f.d[0]
         inl = _on_plane(p, sigma_r, beam, normal, offset, noise.floor, params.inlier_factor)
-        if inl.sum() < params.min_points:
+        if np.count_nonzero(inl) < params.min_points:
             break
         piece = _largest_component(graph, n, rem[inl])
         if len(piece) < params.min_points:
@@ -463,6 +471,45 @@ def _compact(labels: IntArray) -> tuple[IntArray, IntArray]:
 
 # --- step 6: merging ------------------------------------------------------------------------------
 
+def _segment_bounds(points: Array, labels: IntArray, order: IntArray, starts: IntArray,
+                    members: dict[int, IntArray]) -> dict[int, tuple[Array, Array]]:
+    """:func:`_bounds` of the points of each segment in ``members`` (``order``: the points by label,
+    stably; ``starts``: where each label begins in it); by ``reduceat`` over all segments at once
+    when none is empty."""
+    first = int(starts[0])
+    if len(starts) < 2 or np.any(np.diff(starts) == 0):
+        return {k: _bounds(np.take(points, v, axis=0)) for k, v in members.items()}
+    at = starts[:-1] - first
+    cols = [points[:, k][order[first:]] for k in range(3)]
+    lo = np.stack([np.minimum.reduceat(c, at) for c in cols], axis=1)
+    hi = np.stack([np.maximum.reduceat(c, at) for c in cols], axis=1)
+    return {k: (lo[k], hi[k]) for k in members}
+
+
+def _come_close(pa: Array, pb: Array, box_a: tuple[Array, Array], box_b: tuple[Array, Array],
+                gap: float) -> bool:
+    """Whether a point of ``pb`` has a point of ``pa`` within ``gap`` (a ``cKDTree`` nearest-point
+    query bounded by ``gap``); ``box_a``, ``box_b`` hold the points' bounds.
+
+    Only the points inside the other set's bounds widened by a little more than ``gap`` can be
+    within ``gap`` of it, so the tree and the query are restricted to those; and a close pair
+    among a few of them settles it (the full query would find that one or a closer one).
+    """
+    reach = gap * (1.0 + 1e-6) + 1e-9
+    near_a = pa[np.all((pa >= box_b[0] - reach) & (pa <= box_b[1] + reach), axis=1)]
+    if len(near_a) == 0:
+        return False
+    near_b = pb[np.all((pb >= box_a[0] - reach) & (pb <= box_a[1] + reach), axis=1)]
+    if len(near_b) == 0:
+        return False
+    # a pair found among even subsamples first (a pair within gap is one for the full query too)
+    few_a, few_b = near_a[::max(1, len(near_a) // 128)], near_b[::max(1, len(near_b) // 128)]
+    if np.any(np.isfinite(cKDTree(few_a).query(few_b, k=1, distance_upper_bound=gap)[0])):
+        return True
+    dist, _ = cKDTree(near_a).query(near_b, k=1, distance_upper_bound=gap)
+    return bool(np.any(np.isfinite(dist)))
+
+
 def merge_coplanar_segments(
     points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
 ) -> IntArray:
@@ -488,7 +535,6 @@ def merge_coplanar_segments(
     order_all = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order_all], np.arange(n_labels + 1))
     members = {int(s): order_all[starts[s]:starts[s + 1]] for s in np.unique(np.concatenate([a_idx, b_idx]))}
-    trees: dict[int, cKDTree] = {}
     parent = np.arange(n_labels)
 
     def root(x: int) -> int:
@@ -498,7 +544,7 @@ def merge_coplanar_segments(
         return x
 
     groups = {s: members[s] for s in members}
-    boxes = {k: _bounds(np.take(points, v, axis=0)) for k, v in members.items()}
+    boxes = _segment_bounds(points, labels, order_all, starts, members)
     for a, b in zip(a_idx[order], b_idx[order]):
         ra, rb = root(int(a)), root(int(b))
         if ra == rb:
@@ -506,11 +552,9 @@ def merge_coplanar_segments(
         (lo_a, hi_a), (lo_b, hi_b) = boxes[int(a)], boxes[int(b)]
         if np.linalg.norm(np.maximum(0.0, np.maximum(lo_a - hi_b, lo_b - hi_a))) > params.merge_gap:
             continue  # their bounding boxes are already too far apart
-        if int(a) not in trees:
-            trees[int(a)] = cKDTree(np.take(points, _thin(members[int(a)], MAX_GAP_POINTS), axis=0))
-        near = np.take(points, _thin(members[int(b)], MAX_GAP_POINTS), axis=0)
-        dist, _ = trees[int(a)].query(near, k=1, distance_upper_bound=params.merge_gap)
-        if not np.any(np.isfinite(dist)):
+        if not _come_close(np.take(points, _thin(members[int(a)], MAX_GAP_POINTS), axis=0),
+                           np.take(points, _thin(members[int(b)], MAX_GAP_POINTS), axis=0),
+                           (lo_a, hi_a), (lo_b, hi_b), params.merge_gap):
             continue
         union = np.concatenate([groups[ra], groups[rb]])
         test = union
