@@ -418,9 +418,18 @@ def split_thick_segments(
 
     Flat: not :func:`is_bent`; a region bent along a shallow edge fails this before it gets thick.
     """
+    return _split(points, local, edges, labels, noise, params)[0]
+
+
+def _split(
+    points: Array, local: LocalPlanes, edges: tuple[IntArray, IntArray], labels: IntArray,
+    noise: RangeNoise, params: PlaneParams,
+) -> tuple[IntArray, PlaneFit | None]:
+    """:func:`split_thick_segments`, and the fits of the returned segments (None when there are
+    none)."""
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
-        return labels
+        return labels, None
     fits = fit_planes_labelled(points, labels, n_labels)
     order = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
@@ -430,7 +439,7 @@ def split_thick_segments(
         thick[m] = is_bent(np.take(points, order[starts[m]:starts[m + 1]], axis=0), fits, m, seg_sigma[m],
                            params)
     if not np.any(thick):
-        return labels
+        return labels, fits
     out = labels.copy()
     next_label = n_labels
     ei, ej = edges
@@ -446,7 +455,10 @@ def split_thick_segments(
         for piece in split_segment(points, local, own, members, noise, params):
             out[piece] = next_label
             next_label += 1
-    return compact_labels(out)
+    compact, old_of_new = _compact(out)
+    piece = old_of_new >= n_labels  # the thick segments are gone, their pieces are new
+    return compact, _refit(points, compact, len(old_of_new), fits.take(np.minimum(old_of_new, n_labels - 1)),
+                           piece)
 
 
 def compact_labels(labels: IntArray) -> IntArray:
@@ -467,6 +479,26 @@ def _compact(labels: IntArray) -> tuple[IntArray, IntArray]:
     out = np.full_like(labels, -1)
     out[pos] = remap[labels[pos]]
     return out, old_of_new
+
+
+def _refit(points: Array, labels: IntArray, n_labels: int, fits: PlaneFit,
+           changed: NDArray[np.bool_]) -> PlaneFit:
+    """``fit_planes_labelled(points, labels, n_labels)`` when ``fits`` (``n_labels`` planes) already
+    holds the fits of the segments not ``changed``: only the changed ones are fitted again (a
+    segment's fit depends on its own points only, so the result is the same to the bit)."""
+    if not np.any(changed):
+        return fits
+    pos = labels >= 0
+    lab = np.where(pos & changed[np.where(pos, labels, 0)], labels, -1)
+    new = fit_planes_labelled(points, lab, n_labels)
+    c1, c2 = changed[:, None], changed[:, None, None]
+    return PlaneFit(
+        normal=np.where(c1, new.normal, fits.normal), d=np.where(changed, new.d, fits.d),
+        centroid=np.where(c1, new.centroid, fits.centroid), scatter=np.where(c2, new.scatter, fits.scatter),
+        eigenvalues=np.where(c1, new.eigenvalues, fits.eigenvalues),
+        eigenvectors=np.where(c2, new.eigenvectors, fits.eigenvectors),
+        n_points=np.where(changed, new.n_points, fits.n_points), rms=np.where(changed, new.rms, fits.rms),
+    )
 
 
 # --- step 6: merging ------------------------------------------------------------------------------
@@ -520,9 +552,16 @@ def merge_coplanar_segments(
     plane (rms ≤ ``max_rms_factor`` times the union's σ_⊥, and flat: :func:`bending` at most
     ``max_bending``), which is the decisive test.
     """
+    return _merge(points, labels, noise, params)[0]
+
+
+def _merge(points: Array, labels: IntArray, noise: RangeNoise,
+           params: PlaneParams) -> tuple[IntArray, PlaneFit | None]:
+    """:func:`merge_coplanar_segments`, and the fits of the returned segments (None when there is
+    nothing to merge)."""
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels < 2:
-        return labels
+        return labels, None
     fits = fit_planes_labelled(points, labels, n_labels)
     cosang = np.abs(fits.normal @ fits.normal.T)
     off = np.abs(fits.centroid @ fits.normal.T + fits.d[None, :])  # off[a, b]: centroid a to plane b
@@ -530,7 +569,7 @@ def merge_coplanar_segments(
     cand = (cosang >= np.cos(np.radians(params.merge_angle))) & (off <= tol) & (off.T <= tol)
     a_idx, b_idx = np.nonzero(np.triu(cand, 1))
     if len(a_idx) == 0:
-        return labels
+        return labels, None
     order = np.argsort(-cosang[a_idx, b_idx], kind="stable")
     order_all = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order_all], np.arange(n_labels + 1))
@@ -574,20 +613,26 @@ def merge_coplanar_segments(
     out = labels.copy()
     pos = out >= 0
     out[pos] = roots[out[pos]]
-    return compact_labels(out)
+    compact, old_of_new = _compact(out)
+    grew = np.zeros(n_labels, dtype=bool)
+    grew[roots[roots != np.arange(n_labels)]] = True  # the segments that took in others
+    changed = grew[old_of_new]
+    return compact, _refit(points, compact, len(old_of_new), fits.take(old_of_new), changed)
 
 
 # --- step 5: growing ------------------------------------------------------------------------------
 
 def attach_neighbours(
     points: Array, neighbours: Callable[[IntArray], IntArray], labels: IntArray, noise: RangeNoise,
-    params: PlaneParams,
+    params: PlaneParams, fits: PlaneFit | None = None,
 ) -> IntArray:
     """Give unassigned points a neighbouring segment's label when they lie on its plane.
 
-    ``neighbours(ids)`` returns the neighbour table rows of the points ``ids``.
+    ``neighbours(ids)`` returns the neighbour table rows of the points ``ids``; ``fits``: the
+    :func:`~sigmaslam.features.fit.fit_planes_labelled` of ``labels`` when already known.
     """
     out = labels.copy()
+    changed = None
     for _ in range(params.grow_iterations):
         n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
         if n_labels == 0:
@@ -601,13 +646,18 @@ def attach_neighbours(
         any_lab = has.any(axis=1)
         free, nl, has = free[any_lab], nl[any_lab], has[any_lab]
         cand = nl[np.arange(len(free)), np.argmax(has, axis=1)]
-        fits = fit_planes_labelled(points, out, n_labels)
+        if fits is None or len(fits) != n_labels:
+            fits = fit_planes_labelled(points, out, n_labels)
+        elif changed is not None:  # only the segments that grew are fitted again
+            fits = _refit(points, out, n_labels, fits, changed)
         nc = np.take(fits.normal, cand, axis=0)
         r = np.abs(np.einsum("ki,ki->k", nc, np.take(points, free, axis=0)) + fits.d[cand])
         ok = r <= params.inlier_factor * noise.along(nc, free)
         if not np.any(ok):
             break
         out[free[ok]] = cand[ok]
+        changed = np.zeros(n_labels, dtype=bool)
+        changed[cand[ok]] = True
     return out
 
 
@@ -624,25 +674,34 @@ def trim_outliers(points: Array, labels: IntArray, noise: RangeNoise, params: Pl
 
 
 def _trim(points: Array, labels: IntArray, noise: RangeNoise, params: PlaneParams,
-          rounds: int = 2) -> tuple[IntArray, PlaneFit | None]:
-    """:func:`trim_outliers`, and the fits of the returned segments when the last round dropped
-    nothing (a segment's fit depends on its points only, not on its label), else None."""
+          rounds: int = 2, fits: PlaneFit | None = None) -> tuple[IntArray, PlaneFit | None]:
+    """:func:`trim_outliers`, and the fits of the returned segments (a segment's fit depends on
+    its points only, not on its label; only the segments that lost points are fitted again), or
+    None when there are none. ``fits``: those of ``labels`` when already known."""
     out = labels.copy()
-    for _ in range(rounds):
-        n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
-        if n_labels == 0:
-            break
+    n_labels = int(out.max()) + 1 if out.size and out.max() >= 0 else 0
+    if n_labels == 0:
+        return compact_labels(out), None
+    if fits is None or len(fits) != n_labels:
         fits = fit_planes_labelled(points, out, n_labels)
+    changed = np.zeros(n_labels, dtype=bool)
+    for k in range(rounds + 1):
+        if k > 0:
+            fits = _refit(points, out, n_labels, fits, changed)
+        if k == rounds:
+            break
         pos = np.flatnonzero(out >= 0)
         lab = out[pos]
         nl = np.take(fits.normal, lab, axis=0)
         r = np.abs(np.einsum("ki,ki->k", np.take(points, pos, axis=0), nl) + fits.d[lab])
         far = r > params.inlier_factor * noise.along(nl, pos)
         if not np.any(far):
-            compact, old_of_new = _compact(out)
-            return compact, fits.take(old_of_new)
+            break
         out[pos[far]] = -1
-    return compact_labels(out), None
+        changed = np.zeros(n_labels, dtype=bool)
+        changed[lab[far]] = True
+    compact, old_of_new = _compact(out)
+    return compact, fits.take(old_of_new)
 
 
 def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
@@ -802,10 +861,10 @@ def extract_planes(
         i, j = coplanar_edges(p, local, planar, ei, ej, sigma, params)
     graph = adjacency(len(p), i, j)
     labels = grow_regions(graph, params.min_points)
-    labels = split_thick_segments(p, local, (i, j), labels, noise, params)  # step 4
-    labels = attach_neighbours(p, neighbours, labels, noise, params)        # step 5
-    labels = merge_coplanar_segments(p, labels, noise, params)              # step 6
-    labels, fits = _trim(p, labels, noise, params)                          # step 7
+    labels, fits = _split(p, local, (i, j), labels, noise, params)          # step 4
+    labels = attach_neighbours(p, neighbours, labels, noise, params, fits)  # step 5
+    labels, fits = _merge(p, labels, noise, params)                         # step 6
+    labels, fits = _trim(p, labels, noise, params, fits=fits)               # step 7
     return segment_features(p, labels, noise, params, fits)                 # steps 7-8
 
 
