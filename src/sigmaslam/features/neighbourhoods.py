@@ -73,14 +73,20 @@ def wrapping_axes(points: Array, index: IntArray, beam: Array | None = None) -> 
     if beam is None:
         beam = points / np.maximum(np.linalg.norm(points, axis=1), 1e-12)[:, None]
     ok = index >= 0
-    u = [np.where(ok, beam[np.maximum(index, 0), k], 0.0) for k in range(3)]  # per component
+    at = np.maximum(index, 0)
+    u = [np.where(ok, beam[:, k][at], 0.0) for k in range(3)]  # per component
 
     def median_angle(sa: tuple, sb: tuple) -> float:
         m = ok[sa] & ok[sb]
         if not np.any(m):
             return np.inf
         cos = (u[0][sa] * u[0][sb] + u[1][sa] * u[1][sb]) + u[2][sa] * u[2][sb]
-        return float(np.median(np.arccos(np.clip(cos[m], -1.0, 1.0))))
+        cos = np.clip(cos[m], -1.0, 1.0)
+        # np.median(np.arccos(cos)): arccos decreases, so the middle angles are the arccos of the
+        # middle cosines (the same values, then np.median of just those)
+        n = len(cos)
+        middle = np.partition(cos, [(n - 1) // 2, n // 2])[[(n - 1) // 2, n // 2]] if n > 1 else cos
+        return float(np.median(np.arccos(middle if n % 2 == 0 else middle[:1])))
 
     out = []
     for axis in (0, 1):
