@@ -324,7 +324,7 @@ def _segment_graph(edges: tuple[IntArray, IntArray], members: IntArray) -> tuple
     """The edges of one segment as positions in its (sorted) ``members``, ordered by the first end."""
     li, lj = np.searchsorted(members, edges[0]), np.searchsorted(members, edges[1])
     order = np.argsort(li, kind="stable")
-    return li[order], lj[order]
+    return li[order], lj[order].astype(np.int32)  # int32 columns, as scipy.sparse.csgraph takes them
 
 
 def _largest_component(graph: tuple[IntArray, IntArray], n: int, inside: IntArray) -> IntArray:
@@ -338,8 +338,8 @@ def _largest_component(graph: tuple[IntArray, IntArray], n: int, inside: IntArra
     mask = np.zeros(n, dtype=bool)
     mask[inside] = True
     keep = mask[li] & mask[lj]
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(li[keep], minlength=n), out=indptr[1:])
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    indptr[1:] = np.cumsum(np.bincount(li[keep], minlength=n))
     sub = csr_matrix((np.ones(int(indptr[-1])), lj[keep], indptr), shape=(n, n))
     _, comp = connected_components(sub, directed=False)
     c = comp[inside]
@@ -436,8 +436,9 @@ def _split(
     seg_sigma = noise.of_segments(labels, fits.normal)
     thick = fits.rms > params.max_rms_factor * seg_sigma
     for m in np.flatnonzero(~thick):
-        thick[m] = is_bent(np.take(points, order[starts[m]:starts[m + 1]], axis=0), fits, m, seg_sigma[m],
-                           params)
+        # bending() judges an even subsample of at most MAX_TEST_POINTS: gather only those
+        thick[m] = is_bent(np.take(points, _thin(order[starts[m]:starts[m + 1]], MAX_TEST_POINTS), axis=0),
+                           fits, m, seg_sigma[m], params)
     if not np.any(thick):
         return labels, fits
     out = labels.copy()
