@@ -131,7 +131,7 @@ def _regress_and_guard(
             if health is not None:
                 health.record(op, 1, int(repaired))
             return gain, Pyy_out
-    gain = solve_psd(Pss, Psy) if (guard or need_gain) else None  # pseudo-inverse if P_ss singular
+    gain = solve_psd(Pss, Psy)  # pseudo-inverse if P_ss singular
     if guard:
         cond = Pyy - np.swapaxes(Psy, -1, -2) @ gain
         fixed, bad = project_psd(cond)
@@ -142,7 +142,9 @@ def _regress_and_guard(
 
 
 def _symmetric_output(rule: MomentRule, Pyy: Array) -> Array:
-    return Pyy if _returns_symmetric(rule) else symmetrize(Pyy)
+    """``P_yy`` symmetrized, unless the rule is a built-in one (they return exactly symmetric
+    covariances, and the noise is added symmetrized)."""
+    return Pyy if isinstance(rule, SYMMETRIC_RULES) else symmetrize(Pyy)
 
 
 def _measurement(z: Array, lead: tuple[int, ...], k: int, check: bool = True) -> Array:
@@ -183,11 +185,6 @@ def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str) -> Array:
     if not np.isfinite(C).all():
         raise ParameterError(f"{name} contains NaN or Inf")
     return C if C.shape[:-2] == lead else np.broadcast_to(C, (*lead, k, k))
-
-
-def _returns_symmetric(rule: MomentRule) -> bool:
-    """The built-in rules return exactly symmetric covariances (and the noise is added symmetrized)."""
-    return isinstance(rule, SYMMETRIC_RULES)
 
 
 def _needs_guard(rule: MomentRule, n: int) -> bool:
