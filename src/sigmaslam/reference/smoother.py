@@ -166,40 +166,31 @@ def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: 
     by_scan = _planar_factors(gtsam, problem)
     n_factors = sum(len(f) for f in by_scan)
     landmark_ids = sorted({int(j) for j in problem.plane_landmark})
-    if solver == "batch":
-        graph = gtsam.NonlinearFactorGraph()
-        for factors in by_scan:
-            for f in factors:
-                graph.add(f)
-        values = gtsam.Values()
-        for k, T in enumerate(problem.initial_poses):
-            values.insert(X(k), _pose3(gtsam, to_graph_frame(T)))
-        for j in landmark_ids:
-            values.insert(L(j), _plane3(gtsam, problem.initial_landmarks[j]))
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(max_iterations)
-        params.setRelativeErrorTol(1e-10)
-        params.setAbsoluteErrorTol(1e-12)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        initial_error = graph.error(values)
-        estimate = optimizer.optimize()
-        seconds = time.perf_counter() - t0
+    full_graph = _graph(gtsam, by_scan)
+    init = gtsam.Values()
+    for k, T in enumerate(problem.initial_poses):
+        init.insert(X(k), _pose3(gtsam, to_graph_frame(T)))
+    for j in landmark_ids:
+        init.insert(L(j), _plane3(gtsam, problem.initial_landmarks[j]))
+
+    def read(estimate) -> tuple[Array, dict]:
         poses = from_graph_frame(np.array([estimate.atPose3(X(k)).matrix() for k in range(problem.n_poses)]))
-        lms = {j: _plane_vector(estimate.atOrientedPlane3(L(j))) for j in landmark_ids}
-        return SmoothingResult("batch", poses, lms, seconds, float(initial_error),
-                               float(graph.error(estimate)), int(optimizer.iterations()), n_factors)
+        return poses, {j: _plane_vector(estimate.atOrientedPlane3(L(j))) for j in landmark_ids}
+
+    if solver == "batch":
+        estimate, iterations = _levenberg_marquardt(gtsam, full_graph, init, max_iterations)
+        seconds = time.perf_counter() - t0
+        poses, lms = read(estimate)
+        return SmoothingResult("batch", poses, lms, seconds, float(full_graph.error(init)),
+                               float(full_graph.error(estimate)), iterations, n_factors)
     # incremental: one iSAM2 update per scan
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(0.01)
-    params.relinearizeSkip = 1
-    isam = gtsam.ISAM2(params)
+    isam = _isam2(gtsam)
     first_z = {}
     for k, lid, z in zip(problem.plane_scan, problem.plane_landmark, problem.plane_z):
         first_z.setdefault(int(lid), (int(k), z))
     known: set[int] = set()
     online = np.empty((problem.n_poses, 4, 4))
     steps = np.empty(problem.n_poses)
-    full_graph = gtsam.NonlinearFactorGraph()
     current = np.asarray(problem.prior_pose, dtype=float)  # vehicle pose T (not the graph's T S)
     for k in range(problem.n_poses):
         s0 = time.perf_counter()
@@ -210,7 +201,6 @@ def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: 
         values.insert(X(k), _pose3(gtsam, to_graph_frame(current)))
         for f in by_scan[k]:
             graph.add(f)
-            full_graph.add(f)
         new = [j for j, (kk, _) in first_z.items() if kk == k and j not in known]
         for j in new:
             values.insert(L(j), _plane3(gtsam, plane_in_world(current, first_z[j][1])))
@@ -221,15 +211,38 @@ def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: 
         online[k] = current
     estimate = isam.calculateEstimate()
     seconds = time.perf_counter() - t0
-    poses = from_graph_frame(np.array([estimate.atPose3(X(k)).matrix() for k in range(problem.n_poses)]))
-    lms = {j: _plane_vector(estimate.atOrientedPlane3(L(j))) for j in landmark_ids}
-    init = gtsam.Values()
-    for k, T in enumerate(problem.initial_poses):
-        init.insert(X(k), _pose3(gtsam, to_graph_frame(T)))
-    for j in landmark_ids:
-        init.insert(L(j), _plane3(gtsam, problem.initial_landmarks[j]))
+    poses, lms = read(estimate)
     return SmoothingResult("isam2", poses, lms, seconds, float(full_graph.error(init)),
                            float(full_graph.error(estimate)), problem.n_poses, n_factors, online, steps)
+
+
+def _graph(gtsam, factors_by_step: list[list]):
+    """All factors in one graph, in step order."""
+    graph = gtsam.NonlinearFactorGraph()
+    for factors in factors_by_step:
+        for f in factors:
+            graph.add(f)
+    return graph
+
+
+def _levenberg_marquardt(gtsam, graph, init, max_iterations: int) -> tuple[object, int]:
+    """The batch solution from ``init`` and the iterations it took (tolerances 1e-10 relative,
+    1e-12 absolute)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(1e-10)
+    params.setAbsoluteErrorTol(1e-12)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, init, params)
+    estimate = optimizer.optimize()
+    return estimate, int(optimizer.iterations())
+
+
+def _isam2(gtsam):
+    """iSAM2 relinearizing every update above a 0.01 threshold."""
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(0.01)
+    params.relinearizeSkip = 1
+    return gtsam.ISAM2(params)
 
 
 def _pose2(gtsam, x: Array):
@@ -285,26 +298,14 @@ def solve_2d(problem: Planar2DProblem, solver: str = "batch", max_iterations: in
         init.insert(X(k), _pose2(gtsam, x))
     for n in names:
         init.insert(L(index[n]), np.asarray(problem.initial_landmarks[n], dtype=float))
+    full = _graph(gtsam, by_pose)
     if solver == "batch":
-        graph = gtsam.NonlinearFactorGraph()
-        for factors in by_pose:
-            for f in factors:
-                graph.add(f)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(max_iterations)
-        params.setRelativeErrorTol(1e-10)
-        params.setAbsoluteErrorTol(1e-12)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, init, params)
-        estimate = optimizer.optimize()
+        estimate, iterations = _levenberg_marquardt(gtsam, full, init, max_iterations)
         seconds = time.perf_counter() - t0
         poses, lms = read(estimate)
-        return SmoothingResult("batch", poses, lms, seconds, float(graph.error(init)),
-                               float(graph.error(estimate)), int(optimizer.iterations()), n_factors)
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(0.01)
-    params.relinearizeSkip = 1
-    isam = gtsam.ISAM2(params)
-    full = gtsam.NonlinearFactorGraph()
+        return SmoothingResult("batch", poses, lms, seconds, float(full.error(init)),
+                               float(full.error(estimate)), iterations, n_factors)
+    isam = _isam2(gtsam)
     seen: set[str] = set()
     online = np.empty((problem.n_poses, 3))
     steps = np.empty(problem.n_poses)
@@ -320,7 +321,6 @@ def solve_2d(problem: Planar2DProblem, solver: str = "batch", max_iterations: in
         values.insert(X(k), _pose2(gtsam, current))
         for f in by_pose[k]:
             graph.add(f)
-            full.add(f)
         for i in obs_by_pose.get(k, []):
             name = problem.obs_landmark[i]
             if name not in seen:
