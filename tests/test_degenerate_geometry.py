@@ -224,6 +224,15 @@ def test_scans_without_planes_run_on_odometry_and_are_reported(loop, name, tmp_p
 
 
 # --- (b) a corridor ---------------------------------------------------------------------------
+def _with_and_without_planes(sequence, name, settings):
+    """The run with the planes, and the vehicle variances of it and of the odometry-only run."""
+    seq, truth = sequence
+    r = run_planar_slam(seq, name, settings=settings, ground_truth=truth)
+    odo = run_planar_slam(_no_planes(seq), name, settings=settings)
+    assert _finite(r) and _finite(odo)
+    return r, _variances(r), _variances(odo)
+
+
 def _variances(r):
     return np.diagonal(r.P_vehicle, axis1=1, axis2=2)
 
@@ -249,12 +258,9 @@ def distance_variances(seq, name, settings, landmarks) -> np.ndarray:
 
 @pytest.mark.parametrize("name", FILTERS)
 def test_corridor_leaves_the_along_axis_free(corridor, name):
-    seq, truth = corridor
+    seq, _ = corridor
     settings = SlamSettings(noise=NOISE)
-    r = run_planar_slam(seq, name, settings=settings, ground_truth=truth)
-    odo = run_planar_slam(_no_planes(seq), name, settings=settings)
-    assert _finite(r) and _finite(odo)
-    v, vo = _variances(r), _variances(odo)
+    r, v, vo = _with_and_without_planes(corridor, name, settings)
     # along x the variance grows as with odometry alone: 40 steps of σ_x² = 0.03² each
     assert np.allclose(v[5:, 0], vo[5:, 0], rtol=0.05)
     growth = (v[-1, 0] - v[9, 0]) / 30
@@ -282,12 +288,9 @@ def test_corridor_leaves_the_along_axis_free(corridor, name):
 # --- (c) only the ground ----------------------------------------------------------------------
 @pytest.mark.parametrize("name", FILTERS)
 def test_ground_only_leaves_x_y_and_yaw_free(ground, name):
-    seq, truth = ground
+    seq, _ = ground
     settings = SlamSettings(noise=NOISE)
-    r = run_planar_slam(seq, name, settings=settings, ground_truth=truth)
-    odo = run_planar_slam(_no_planes(seq), name, settings=settings)
-    assert _finite(r) and _finite(odo)
-    v, vo = _variances(r), _variances(odo)
+    r, v, vo = _with_and_without_planes(ground, name, settings)
     for axis in (0, 1, 5):  # x, y, yaw: as odometry alone
         assert np.allclose(v[5:, axis], vo[5:, axis], rtol=0.1), axis
     for axis in (3, 4):  # roll, pitch: bounded by the ground

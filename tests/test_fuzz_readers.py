@@ -825,6 +825,17 @@ def _check_points(path: Path) -> None:
     assert np.isfinite(pts.points).all()
 
 
+def _check_header_and_body(data, header: list[str], end: str | None, ascii_body: bool, name: str) -> None:
+    """Maybe mutate the header, append an ASCII table or random bytes, and read the file."""
+    if data.draw(st.booleans()):
+        header = _mutate_header(data.draw, header)
+    body = (data.draw(numeric_files(3, max_lines=6)) if ascii_body
+            else data.draw(st.binary(min_size=0, max_size=120)))
+    raw = ("\n".join([*header, end] if end else header) + "\n").encode() + body
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, name, raw))
+
+
 @FUZZ
 @given(st.data())
 @bounded
@@ -836,13 +847,7 @@ def test_fuzz_ply(data):
     header += [f"property {t} {axis}" for t, axis in zip(types, "xyz")]
     if data.draw(st.booleans()):
         header += ["property float intensity"]
-    if data.draw(st.booleans()):
-        header = _mutate_header(data.draw, header)
-    body = (data.draw(numeric_files(3, max_lines=6)) if fmt == "ascii"
-            else data.draw(st.binary(min_size=0, max_size=120)))
-    raw = ("\n".join(header) + "\nend_header\n").encode() + body
-    with tempfile.TemporaryDirectory() as d:
-        _check_points(_write(d, "cloud.ply", raw))
+    _check_header_and_body(data, header, "end_header", fmt == "ascii", "cloud.ply")
 
 
 @FUZZ
@@ -855,13 +860,7 @@ def test_fuzz_pcd(data):
     header = ["# .PCD v0.7", "VERSION 0.7", "FIELDS x y z", f"SIZE {size} {size} {size}", "TYPE F F F",
               "COUNT 1 1 1", f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}",
               f"DATA {kind}"]
-    if data.draw(st.booleans()):
-        header = _mutate_header(data.draw, header)
-    body = (data.draw(numeric_files(3, max_lines=6)) if kind == "ascii"
-            else data.draw(st.binary(min_size=0, max_size=120)))
-    raw = ("\n".join(header) + "\n").encode() + body
-    with tempfile.TemporaryDirectory() as d:
-        _check_points(_write(d, "cloud.pcd", raw))
+    _check_header_and_body(data, header, None, kind == "ascii", "cloud.pcd")
 
 
 @FUZZ

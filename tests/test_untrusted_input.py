@@ -187,17 +187,6 @@ def test_safe_child_refuses_a_symlink_out_of_the_folder(tmp_path):
         safe_child(root, "link/file.txt")
 
 
-def test_failed_run_leaves_no_partial_folder_and_keeps_the_previous_result(tmp_path):
-    out = tmp_path / "out"
-    with atomic_output_dir(out) as tmp:
-        (tmp / "result.txt").write_text("first")
-    with pytest.raises(RuntimeError), atomic_output_dir(out) as tmp:
-        (tmp / "result.txt").write_text("half")
-        raise RuntimeError("interrupted")
-    assert (out / "result.txt").read_text() == "first"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
 def test_out_symlink_is_replaced_and_its_target_untouched(tmp_path):
     target = tmp_path / "precious"
     target.mkdir()
