@@ -37,7 +37,7 @@ SOURCE = Path(sigmaslam.__file__).resolve().parent
 #: ``""`` is the package root ``sigmaslam/__init__.py`` (``__version__``), at the bottom.
 LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     # errors, named choices, configuration machinery, dense linear algebra, rotations
-    ("base", frozenset({"", "errors", "choices", "config", "linalg", "geometry"})),
+    ("base", frozenset({"", "errors", "choices", "config", "linalg", "geometry", "quantiles"})),
     ("support", frozenset({"compiled", "outputs"})),  # optional numba kernels; result folders, JSON
     ("gaussian", frozenset({"gaussian"})),  # moment-matching rules
     ("filter", frozenset({"filter"})),  # predict / update / augment on (x, P) and index blocks
@@ -47,7 +47,7 @@ LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     ("pipeline", frozenset({"pipeline"})),  # planar and 2D SLAM runs, their result folders
     ("results", frozenset({"report", "reference"})),  # HTML report; GTSAM smoothing reference of a run
     ("benchmarks", frozenset({"benchmarks"})),
-    ("app", frozenset({"cli", "data"})),  # the command line; the script that makes the example data
+    ("app", frozenset({"cli", "data", "__main__"})),  # the command line (and python -m); the example data
 )
 
 #: import edges (importer, imported) that close a cycle and sit in files other engineers are

@@ -3,7 +3,7 @@
 Layers, lowest last; a module imports only from its own layer or lower ones (the table of
 ``tests/test_architecture.py``, explained in ``docs/architecture.md``)::
 
-    cli, data                  app: the command line; the script behind the shipped example log
+    cli, data, __main__        app: the command line (and python -m sigmaslam); the example log script
     benchmarks                 the ``sigmaslam bench`` tables
     report, reference          HTML report of result folders; GTSAM batch reference of a run
     pipeline                   planar and 2D SLAM runs, result folders, figures
@@ -15,6 +15,7 @@ Layers, lowest last; a module imports only from its own layer or lower ones (the
     compiled, outputs          optional numba kernels; atomic result folders, JSON, versions
     errors, choices, config    exceptions; named choices defined once; typed configuration trees
     linalg, geometry           safe Cholesky, PD repair; rotations, frames, planes
+    quantiles                  χ² and Student-t quantiles from scipy.special (not scipy.stats: slow)
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -45,6 +45,26 @@ def remove_stale_partials(out: Path) -> list[Path]:
     return removed
 
 
+def _fresh_dir(parent: Path, prefix: str) -> Path:
+    """Create a new, uniquely named folder ``parent/prefix…`` with the user's umask (``mkdtemp``
+    would make it ``drwx------`` whatever the umask; a result folder is meant to be shared)."""
+    for _ in range(100):
+        path = parent / f"{prefix}{os.urandom(4).hex()}"
+        try:
+            os.mkdir(path)  # mode 0o777, less the umask
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"{parent}: no free name for a temporary folder {prefix}…")
+
+
+def _umask_mode(mode: int = 0o666) -> int:
+    """``mode`` less the process's umask (read without changing it for longer than a call)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mode & ~mask
+
+
 def _marker_kind(folder: Path) -> str | None:
     try:
         first = (folder / MARKER).read_text(encoding="utf-8").split(maxsplit=1)
@@ -87,7 +107,10 @@ def atomic_output_dir(out: str | os.PathLike[str], kind: str = "result") -> Iter
     except OSError as exc:
         raise SigmaslamError(f"{parent}: cannot create output folder ({exc.strerror})") from exc
     remove_stale_partials(out)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=parent))
+    try:
+        tmp = _fresh_dir(parent, f".{out.name}.partial-{os.getpid()}-")
+    except OSError as exc:
+        raise SigmaslamError(f"{parent}: cannot write the output folder there ({exc.strerror})") from exc
     try:
         yield tmp
         (tmp / MARKER).write_text(f"{kind}\nwritten by sigmaslam; only a new {kind} replaces it\n",
@@ -153,8 +176,12 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise SigmaslamError(f"{path}: the folder {parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=parent)
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=parent)
+    except OSError as exc:
+        raise SigmaslamError(f"{path}: cannot write it ({exc.strerror})") from exc
+    try:
+        os.fchmod(fd, _umask_mode())  # mkstemp makes it 0600; a written file follows the umask
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)

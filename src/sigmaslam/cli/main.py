@@ -2,8 +2,8 @@
 
 Each subcommand lives in a module of its own under :mod:`sigmaslam.cli`; :data:`COMMANDS` maps the
 command name to ``module:attribute``. Importing a subcommand only when it runs keeps ``--help`` and
-``--version`` fast. Every :class:`~sigmaslam.errors.SigmaslamError` becomes a one-line message and
-exit status 2.
+``--version`` fast. Every :class:`~sigmaslam.errors.SigmaslamError` and every :class:`OSError` (a
+path that cannot be read or written) becomes a one-line ``error: PATH: reason`` and exit status 2.
 """
 
 from __future__ import annotations
@@ -100,6 +100,16 @@ def cli() -> None:
     """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters."""
 
 
+def os_error_text(exc: OSError) -> str:
+    """``PATH: reason`` of an :class:`OSError` (its file name and ``strerror``; both files of a
+    failed rename), or its message when it names no file."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return reason
+    names = [exc.filename] + ([exc.filename2] if getattr(exc, "filename2", None) else [])
+    return " -> ".join(os.fsdecode(n) for n in names) + f": {reason}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the CLI, turning user errors into one line on stderr and exit status 2."""
     try:
@@ -114,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except SigmaslamError as exc:
         click.echo(f"error: {exc}", err=True)
+        return 2
+    except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
+        click.echo(f"error: {os_error_text(exc)}", err=True)
         return 2
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)

@@ -23,8 +23,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
+from .. import quantiles as stats  # χ² and t quantiles without importing scipy.stats (slow)
 from ..errors import ParameterError
 from ..geometry import make_pose, pose_inverse, rot_z, rotation_angle, wrap_angle
 

@@ -11,16 +11,22 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.collections import LineCollection
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+# matplotlib is imported inside the functions that draw (about 0.65 s of CPU): the pipeline and the
+# report import this module for its colours, and a run without figures never needs it
 
 __all__ = [
     "FILTER_COLORS",
     "color_for",
     "figure_to_png",
+    "line_style_for",
     "plot_error_over_time",
     "plot_nees",
     "plot_planar_map",
@@ -44,8 +50,45 @@ def color_for(name: str, index: int = 0) -> str:
     return FILTER_COLORS.get(name.lower(), _EXTRA[index % len(_EXTRA)])
 
 
+#: a dash pattern per filter, so lines that lie on top of each other (filters agreeing to
+#: millimetres) stay distinguishable where the colours hide each other
+LINE_STYLES: dict[str, object] = {
+    "ekf": "-",
+    "ukf": (0, (6, 2)),
+    "ckf": (0, (2, 1.5)),
+    "rspkf": (0, (7, 2, 1.5, 2)),
+    "odometry": "--",
+    "truth": "-",
+}
+_EXTRA_STYLES = [(0, (1, 1)), (0, (4, 1, 1, 1, 1, 1)), (0, (9, 3))]
+
+
+def line_style_for(name: str, index: int = 0) -> object:
+    """The matplotlib line style of filter (or series) ``name`` (see :data:`LINE_STYLES`)."""
+    return LINE_STYLES.get(name.lower(), _EXTRA_STYLES[index % len(_EXTRA_STYLES)])
+
+
+def new_figure(width: float, height: float, margins: tuple[float, float, float, float] | None = None,
+               **subplots) -> Figure:
+    """A :class:`~matplotlib.figure.Figure` of ``width`` × ``height`` inches with fixed margins.
+
+    ``margins`` are ``(left, right, bottom, top)`` in inches (default: room for tick labels, axis
+    labels and a title). Fixed margins replace matplotlib's layout engines, which draw every
+    figure twice to measure its text (about 40 % of the figure time, measured in
+    docs/benchmarks.md, "Fixed cost of a run"). ``subplots`` are passed to
+    ``Figure.subplots_adjust`` (``wspace``, ``hspace``).
+    """
+    from matplotlib.figure import Figure
+
+    left, right, bottom, top = margins or (0.75, 0.2, 0.5, 0.4)
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, **subplots)
+    return fig
+
+
 def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Figure, object]:
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = new_figure(width, height)
     return fig, fig.add_subplot(1, 1, 1)
 
 
@@ -70,8 +113,7 @@ def plot_error_over_time(
         y = np.asarray(y, dtype=float)
         xs = np.arange(y.size) if x is None else np.asarray(x, dtype=float)
         c = color_for(name, i)
-        style = "--" if name.lower() == "odometry" else "-"
-        ax.plot(xs, y, style, color=c, lw=1.4, label=name)
+        ax.plot(xs, y, ls=line_style_for(name, i), color=c, lw=1.4, label=name)
         if spread and name in spread:
             lo, hi = (np.asarray(a, dtype=float) for a in spread[name])
             ax.fill_between(xs, lo, hi, color=c, alpha=0.15, lw=0)
@@ -101,7 +143,7 @@ def plot_nees(
     for i, (name, y) in enumerate(series.items()):
         y = np.asarray(y, dtype=float)
         xs = np.arange(y.size) if x is None else np.asarray(x, dtype=float)
-        ax.plot(xs, y, color=color_for(name, i), lw=1.2, label=name)
+        ax.plot(xs, y, ls=line_style_for(name, i), color=color_for(name, i), lw=1.2, label=name)
     ax.axhspan(band[0], band[1], color="#999999", alpha=0.2, lw=0, label="95% χ² band")
     ax.axhline(dof, color="#555555", lw=0.8, ls=":")
     ax.set_yscale("log")
@@ -157,6 +199,8 @@ def plot_planar_map(
 
 def _ellipses(ax, centres: np.ndarray, covs: np.ndarray, color: str, k: float = 2.0) -> None:
     """Draw k-σ ellipses of 2×2 covariances as one line collection (vectorized)."""
+    from matplotlib.collections import LineCollection
+
     th = np.linspace(0.0, 2 * np.pi, 33)
     circle = np.stack([np.cos(th), np.sin(th)], axis=0)  # (2, 33)
     vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))

@@ -7,14 +7,19 @@ from :mod:`sigmaslam.eval.plots`.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.collections import LineCollection, PolyCollection
-from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from ..eval.plots import color_for, plot_error_over_time
+from ..eval.plots import color_for, line_style_for, new_figure, plot_error_over_time
 from .metrics import error_norms, odometry_errors
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+# matplotlib itself is imported by the functions that draw (eval.plots.new_figure and the
+# collections below): importing this module for write_run costs nothing when no figure is drawn
 
 Array = NDArray[np.float64]
 
@@ -28,7 +33,7 @@ def figure_odometry_error(odometry: Array, truth: Array, scans: Array | None = N
     """
     e = odometry_errors(odometry, truth)
     k = np.arange(1, len(e) + 1) if scans is None else np.asarray(scans)[1:]
-    fig = Figure(figsize=(11, 6), layout="constrained")
+    fig = new_figure(11, 6, (1.0, 0.2, 0.55, 0.4), wspace=0.3, hspace=0.35)
     axes = fig.subplots(2, 2, width_ratios=[2.2, 1])
     groups = [(e[:, :3] * 100.0, ["δx", "δy", "δz"], "translation error [cm]"),
               (e[:, 3:], ["δα", "δβ", "δγ"], "rotation error [rad]")]
@@ -79,7 +84,9 @@ def figure_map(
     Roughly horizontal planes (ground) are filled lightly; vertical ones (walls) are drawn as their
     footprint outline.
     """
-    fig = Figure(figsize=(8, 7), layout="constrained")
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    fig = new_figure(8, 7, (0.8, 0.2, 0.55, 0.4))
     ax = fig.add_subplot(1, 1, 1)
     polys = landmark_polygons(result.plane_map, result.landmarks)
     vertical = {lid: abs(result.landmarks[lid][0][2]) for lid in polys}
@@ -118,17 +125,57 @@ def figure_map(
     return fig
 
 
+def baseline_filter(names: list[str]) -> str:
+    """The filter the others are compared with in the difference panels: EKF (the linearization
+    every sigma-point filter is meant to improve on) when it ran, else the first one."""
+    return "ekf" if "ekf" in names else names[0]
+
+
 def figure_errors(results: list, which: str = "position") -> Figure:
-    """Figs 6-7: position (m) or rotation (deg) error norm over scans, one line per filter, with the
-    odometry-only baseline."""
+    """Figs 6-7: position (m) or rotation (deg) error norm over scans, one line per filter (each its
+    colour and dash pattern), with the odometry-only baseline.
+
+    With several filters a second panel shows each filter's error minus that of the baseline
+    filter (:func:`baseline_filter`) in millimetres (millidegrees), so filters whose errors differ
+    by millimetres — lines on top of each other in the first panel — can be told apart; a filter
+    whose difference is zero at every scan is labelled "identical to …".
+    """
     series: dict[str, Array] = {}
     truth = results[0].ground_truth
     for r in results:
         ep, er = error_norms(r.poses, r.ground_truth)
         series[r.filter] = ep if which == "position" else np.degrees(er)
     op, orot = error_norms(results[0].odometry, truth)
-    series["odometry"] = op if which == "position" else np.degrees(orot)
     label = "position error norm [m]" if which == "position" else "rotation error norm [deg]"
-    fig = plot_error_over_time(series, x=results[0].scans, xlabel="scan", ylabel=label,
-                               title=f"{which.capitalize()} error norm over scans")
+    title = f"{which.capitalize()} error norm over scans"
+    x = np.asarray(results[0].scans, dtype=float)
+    if len(results) < 2:
+        series["odometry"] = op if which == "position" else np.degrees(orot)
+        return plot_error_over_time(series, x=x, xlabel="scan", ylabel=label, title=title)
+    fig = new_figure(7.0, 6.0, (0.8, 0.2, 0.5, 0.4), hspace=0.3)
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[1.4, 1])
+    names = list(series)
+    for i, (name, y) in enumerate(series.items()):
+        top.plot(x, y, ls=line_style_for(name, i), color=color_for(name, i), lw=1.4, label=name.upper())
+    top.plot(x, op if which == "position" else np.degrees(orot), ls=line_style_for("odometry"),
+             color=color_for("odometry"), lw=1.0, label="odometry only")
+    top.set_ylabel(label)
+    top.set_title(title)
+    top.grid(True, alpha=0.3)
+    top.legend(loc="upper left", fontsize="small")
+    base = baseline_filter(names)
+    unit = "mm" if which == "position" else "mdeg"
+    for i, name in enumerate(names):
+        if name == base:
+            continue
+        d = 1e3 * (series[name] - series[base])
+        tie = not np.any(np.abs(d) > 0)
+        text = f"{name.upper()} (identical to {base.upper()})" if tie else (
+            f"{name.upper()} (|Δ| ≤ {np.nanmax(np.abs(d)):.3g} {unit})")
+        bottom.plot(x, d, ls=line_style_for(name, i), color=color_for(name, i), lw=1.2, label=text)
+    bottom.axhline(0.0, color=color_for(base), lw=0.9, ls=line_style_for(base))
+    bottom.set_ylabel(f"minus {base.upper()} [{unit}]")
+    bottom.set_xlabel("scan")
+    bottom.grid(True, alpha=0.3)
+    bottom.legend(loc="upper left", fontsize="small")
     return fig

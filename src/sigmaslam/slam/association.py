@@ -39,10 +39,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import cho_factor, cho_solve
-from scipy.stats import chi2
 
 from ..choices import ASSOCIATIONS
 from ..errors import ParameterError
+from ..quantiles import chi2
 from .observations import LandmarkKeys, Measurements, PredictedObservations
 from .state import SlamState
 

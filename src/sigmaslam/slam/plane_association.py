@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
 
+from ..quantiles import chi2
 from .association import Association, Decision
 from .observations import Measurements, PredictedObservations
 from .plane_map import PlaneMap, polygon_distance

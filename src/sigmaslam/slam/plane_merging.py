@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from ..filter import update
 from ..linalg import solve_psd
+from ..quantiles import chi2
 from .engine import SlamEngine
 from .plane_map import PlaneMap
 from .planes import tangent_basis
