@@ -136,4 +136,4 @@ def test_report_command(tmp_path, capsys):
     assert f"report: {path.absolute()}" in capsys.readouterr().out
     assert "<h1>T &lt;x&gt;</h1>" in path.read_text(encoding="utf-8")
     assert main(["report", str(tmp_path)]) == 2
-    assert "comparison.json: missing" in capsys.readouterr().err
+    assert "not a sigmaslam result folder" in capsys.readouterr().err

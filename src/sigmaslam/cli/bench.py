@@ -26,7 +26,13 @@ BENCHMARKS: dict[str, str] = {
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write the Markdown result to this file.")
 def bench(name: str, quick: bool, out: Path | None) -> None:
-    """Run benchmark NAME (or all) and print the results as Markdown tables with ratios."""
+    """Run benchmark NAME (or all) and print the results as Markdown tables with ratios.
+
+    \b
+    Examples:
+      sigmaslam bench planar3d --quick
+      sigmaslam bench fixedcost --out fixedcost.md
+    """
     from ..benchmarks.machine import describe_machine
 
     names = sorted(BENCHMARKS) if name == "all" else [name]

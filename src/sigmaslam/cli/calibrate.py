@@ -79,6 +79,11 @@ def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, me
     With truth in SOURCE (TRUTH poses, LANDMARK positions, OBS ids) the noise comes from residuals
     against the truth; without, from the maximum likelihood of the filter's innovations. Read the
     result with 'sigmaslam slam2d SOURCE --config FILE.toml'.
+
+    \b
+    Examples:
+      sigmaslam calibrate log.txt --out noise.toml
+      sigmaslam slam2d log.txt --config noise.toml --out results/log
     """
     from .. import config as config_tree
     from ..datasets.logs import open_log2d

@@ -66,7 +66,12 @@ def _batch_reference(runs: Path, names: list[str], dataset: Path) -> list[str]:
 @click.option("--cache", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where the generated campus is cached  [default: the datasets' cache folder]")
 def demo(out: Path, scans: int | None, seed: int, filters: str, cache: Path | None) -> None:
-    """Run all four filters on the synthetic campus and write one self-contained report.html."""
+    """Run all four filters on the synthetic campus and write one self-contained report.html.
+
+    \b
+    Example:
+      sigmaslam demo --scans 60 --out results/demo
+    """
     from ..errors import ParameterError
     from ..outputs import atomic_output_dir
     from ..pipeline import SlamSettings, run_filters, write_comparison

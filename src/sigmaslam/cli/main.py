@@ -31,7 +31,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                   "Estimate a 2D log's control and observation noise; write a slam2d config."),
     "demo": ("sigmaslam.cli.demo", "demo",
              "Synthetic campus, all four filters, one self-contained report.html."),
-    "report": ("sigmaslam.cli.report", "report", "HTML report of a 'sigmaslam run --filters' folder."),
+    "report": ("sigmaslam.cli.report", "report",
+               "HTML report of a result folder (run, run --filters, slam2d, sim2d)."),
     "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
     "reference": ("sigmaslam.cli.reference", "reference",
                   "Batch smoothing reference (GTSAM) of a finished run."),
@@ -97,7 +98,15 @@ class LazyGroup(click.Group):
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="sigmaslam")
 def cli() -> None:
-    """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters."""
+    """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters.
+
+    \b
+    Examples:
+      sigmaslam demo --scans 60
+      sigmaslam synth --world campus --scans 120 --out campus
+      sigmaslam run campus --filters all --out results/campus && sigmaslam report results/campus
+      python -m sigmaslam sim2d --runs 20 --out results/sim2d
+    """
 
 
 def os_error_text(exc: OSError) -> str:

@@ -121,7 +121,12 @@ def draw_planes(scan, planes, path: Path, title: str) -> None:
 @click.option("--no-figure", is_flag=True, help="Write planes.json only.")
 def planes(source: Path, scan_index: int, out: Path, unorganized: bool, params: tuple[str, ...],
            no_figure: bool) -> None:
-    """Extract the planes of one scan of SCAN_OR_DATASET (a scanNNN.3d file or a dataset folder)."""
+    """Extract the planes of one scan of SCAN_OR_DATASET (a scanNNN.3d file or a dataset folder).
+
+    \b
+    Example:
+      sigmaslam planes campus --scan 10 --out results/planes-10
+    """
     from ..features.extract import extract_planes
     from ..features.records import plane_to_record
 

@@ -69,6 +69,10 @@ def reference(run_dirs: tuple[Path, ...], incremental: bool, true_association: b
     (every filter's folder) or by `sigmaslam slam2d`. Writes RUN_DIR/reference/ (trajectory, map,
     reference.json) and adds the reference errors, the ratios filter / reference and the run times to
     RUN_DIR/metrics.json. Needs the optional extra: pip install 'sigmaslam[gtsam]'.
+
+    \b
+    Example:
+      sigmaslam reference results/campus-all --incremental
     """
     from ..reference import reference_run
     from ..reference.smoother import gtsam_module

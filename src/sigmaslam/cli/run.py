@@ -21,14 +21,19 @@ def _progress_bar():
     tasks: dict[str, int] = {}
     started: dict[str, float] = {}
 
+    first: dict[str, int] = {}
+
     def progress(stage: str, done: int, total: int | None) -> None:
         import time
 
-        if stage not in tasks:
+        if stage not in tasks:  # the rate counts from here: the scans done since the first report
             tasks[stage] = bar.add_task(stage, total=total, rate="")
-            started[stage] = time.perf_counter()
+            started[stage], first[stage] = time.perf_counter(), done
         elapsed = time.perf_counter() - started[stage]
-        rate = f"{done / elapsed:.1f} scans/s" if elapsed > 0 else ""
+        # no rate before a scan has been timed over a measurable interval (the first report
+        # comes right after its first scan: done/elapsed was millions of scans per second)
+        timed = elapsed >= 0.05 and done > first[stage]
+        rate = f"{(done - first[stage]) / elapsed:.1f} scans/s" if timed else ""
         bar.update(tasks[stage], completed=done, rate=rate)
 
     return bar, progress
@@ -94,9 +99,23 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
     dataset has ground truth, the association log, the paper's figures 3, 5, 6 and 7 and the
     resolved configuration (config.toml) to OUT. Settings: defaults < --config < --param < flags.
+    --filter runs one filter, --filters several on the same planes (not both).
+
+    \b
+    Examples:
+      sigmaslam synth --world campus --scans 120 --out campus
+      sigmaslam run campus --out results/campus-rspkf
+      sigmaslam run campus --filters all --out results/campus-all && sigmaslam report results/campus-all
     """
+    from click.core import ParameterSource
+
+    from ..errors import ParameterError
     from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
     from .configs import RunConfig
+
+    if filters is not None and ctx.get_parameter_source("filter_name") is ParameterSource.COMMANDLINE:
+        raise ParameterError(f"--filter {filter_name} and --filters {filters} given together: use --filter "
+                             "for one filter or --filters for several")
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,

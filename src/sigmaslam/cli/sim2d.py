@@ -85,6 +85,10 @@ def sim2d(ctx: click.Context, filters: str, runs: int, seed: int, map_file: Path
     Settings: defaults < --config (TOML, or JSON for another suffix; docs/configuration.md: a
     file with only the simulator names, at the top level or in [sim], is read too) < --param < the
     options given. OUT gets config.toml, the resolved configuration.
+
+    \b
+    Example:
+      sigmaslam sim2d --runs 50 --out results/sim2d && sigmaslam report results/sim2d
     """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

@@ -54,6 +54,10 @@ def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, associatio
 
     Settings: defaults < --config (TOML, docs/configuration.md; the older flat layout of keys such
     as filter = "ekf" is read too) < --param < the options given.
+
+    \b
+    Example:
+      sigmaslam slam2d log.txt --filter ukf --out results/log-ukf
     """
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn

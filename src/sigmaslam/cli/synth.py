@@ -27,7 +27,12 @@ WORLD_CHOICES = ["campus", "urban", "hall"]
 @click.option("--labels", is_flag=True, help="Also write scanNNN.labels.npy (hit label per ray).")
 def synth(out: Path, world: str, scans: int | None, seed: int, world_seed: int, workers: int | None,
           labels: bool) -> None:
-    """Generate a synthetic world: scanNNN.3d/.pose, groundtruth.txt, world.json."""
+    """Generate a synthetic world: scanNNN.3d/.pose, groundtruth.txt, world.json.
+
+    \b
+    Example:
+      sigmaslam synth --world urban --scans 60 --out urban
+    """
     import numpy as np
 
     from ..datasets.trajectory import read_tum

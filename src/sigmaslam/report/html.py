@@ -76,6 +76,9 @@ class Report:
         paragraphs: free text shown under the table (escaped).
         verdicts: one-line comparisons (e.g. paired differences), shown as a list (escaped).
         tables: further tables shown after the comparison (e.g. the batch smoothing reference).
+        columns: header of a comparison column by key (:data:`COLUMNS`); ``""`` hides it.
+        settings_by_filter: filter → its settings (nested dicts flattened), shown as one table with
+            a column per filter; rows where the filters differ are marked.
     """
 
     title: str
@@ -88,6 +91,8 @@ class Report:
     verdicts: list[str] = field(default_factory=list)
     baseline: str | None = None
     tables: list[TextTable] = field(default_factory=list)
+    settings_by_filter: dict[str, dict] = field(default_factory=dict)
+    columns: dict[str, str] = field(default_factory=dict)
 
 
 def safe_json(data) -> str:
@@ -128,36 +133,71 @@ def _asset(name: str) -> str:
     return resources.files("sigmaslam.report").joinpath(name).read_text(encoding="utf-8")
 
 
-def _table(rows: list[TableRow], baseline: str | None) -> str:
+#: the comparison table's columns: key → (default header, TableRow attribute); ``Report.columns``
+#: renames a column or hides it (an empty header)
+COLUMNS: dict[str, tuple[str, str]] = {
+    "mean_position": ("mean position error [m]", "mean_position"),
+    "max_position": ("max position error [m]", "max_position"),
+    "rmse_position": ("RMSE [m]", "rmse_position"),
+    "mean_rotation": ("mean rotation error [°]", "mean_rotation_deg"),
+    "max_rotation": ("max rotation error [°]", "max_rotation_deg"),
+    "runtime_ms": ("filter time per scan [ms]", "runtime_ms"),
+    "nees": ("NEES", "nees"),
+}
+
+
+def _table(rows: list[TableRow], baseline: str | None, columns: dict[str, str] | None = None) -> str:
     base = next((r for r in rows if r.name == baseline), None)
     has_paper = any(r.paper_max_position is not None for r in rows)
-    head = ["filter", "mean position error [m]", "max position error [m]", "RMSE [m]",
-            "mean rotation error [°]", "max rotation error [°]", "filter time per scan [ms]", "NEES"]
-    if base is not None:
-        head.insert(3, f"max vs {base.name}")
+    names = {k: (columns or {}).get(k, h) for k, (h, _) in COLUMNS.items()}
+    shown = [k for k in COLUMNS if names[k]]
+    head = ["filter"] + [names[k] for k in shown]
+    if base is not None and "max_position" in shown:
+        head.insert(shown.index("max_position") + 2, f"max vs {base.name}")
     if has_paper:
         head.append("paper: max position error [m] (real Hannover set)")
-    lines = ["<table class='results'><thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head)
-             + "</tr></thead><tbody>"]
+    lines = ["<div class='scroll'><table class='results'><thead><tr>"
+             + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead><tbody>"]
     best = min((r.max_position for r in rows if math.isfinite(r.max_position) and r.name != baseline),
                default=None)
+    # "best" only when one filter is lower to the digits shown; equal numbers are a tie, not best
+    n_best = sum(1 for r in rows if best is not None and r.name != baseline
+                 and _num(r.max_position) == _num(best))
     for r in rows:
-        is_best = best is not None and r.name != baseline and r.max_position <= best * (1 + 1e-3)
-        cls = " class='best'" if is_best else ""
+        is_best = (best is not None and r.name != baseline and n_best == 1 and len(rows) > 1
+                   and _num(r.max_position) == _num(best))
         note = f" <small>{_e(r.note)}</small>" if r.note else ""
-        cells = [f"<th scope='row'>{_e(r.name)}{note}</th>",
-                 f"<td>{_num(r.mean_position)}</td>", f"<td{cls}>{_num(r.max_position)}</td>"]
-        if base is not None:
-            ratio = r.max_position / base.max_position if base.max_position else float("nan")
-            cells.append(f"<td>{_num(ratio, 2)}×</td>")
-        cells += [f"<td>{_num(r.rmse_position)}</td>", f"<td>{_num(r.mean_rotation_deg)}</td>",
-                  f"<td>{_num(r.max_rotation_deg)}</td>", f"<td>{_num(r.runtime_ms)}</td>",
-                  f"<td>{_num(r.nees)}</td>"]
+        cells = [f"<th scope='row'>{_e(r.name)}{note}</th>"]
+        for k in shown:
+            cls = " class='best'" if is_best and k == "max_position" else ""
+            cells.append(f"<td{cls}>{_num(getattr(r, COLUMNS[k][1]))}</td>")
+            if k == "max_position" and base is not None:
+                ratio = r.max_position / base.max_position if base.max_position else float("nan")
+                cells.append(f"<td>{_num(ratio, 2)}×</td>")
         if has_paper:
             cells.append(f"<td>{'≈ ' + _num(r.paper_max_position, 2) if r.paper_max_position else '–'}</td>")
         lines.append("<tr>" + "".join(cells) + "</tr>")
-    lines.append("</tbody></table>")
+    lines.append("</tbody></table></div>")
     return "\n".join(lines)
+
+
+def _settings_table(by_filter: dict[str, dict]) -> str:
+    """Settings with one column per filter; a row whose values differ between filters is marked."""
+    flat = {name: dict(_flatten(s)) for name, s in by_filter.items()}
+    keys: list[str] = []
+    for f in flat.values():
+        keys += [k for k in f if k not in keys]
+    names = list(flat)
+    head = "<th>setting</th>" + "".join(f"<th>{_e(n)}</th>" for n in names)
+    body = []
+    for k in keys:
+        vals = [flat[n].get(k, "–") for n in names]
+        differs = len({json.dumps(json_safe(v), sort_keys=True, default=str) for v in vals}) > 1
+        cls = " class='differs'" if differs else ""
+        body.append(f"<tr{cls}><th scope='row'>{_e(k)}</th>" + "".join(f"<td>{_e(v)}</td>" for v in vals)
+                    + "</tr>")
+    return (f"<div class='scroll'><table class='settings'><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(body)}</tbody></table></div>")
 
 
 def render_report(report: Report) -> str:
@@ -179,7 +219,7 @@ def render_report(report: Report) -> str:
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     parts.append(f"<p class='stamp'>Generated by sigmaslam on {_e(stamp)}.</p>")
     if report.rows:
-        parts += ["<section><h2>Comparison</h2>", _table(report.rows, report.baseline)]
+        parts += ["<section><h2>Comparison</h2>", _table(report.rows, report.baseline, report.columns)]
         parts += [f"<p>{_e(p)}</p>" for p in report.paragraphs]
         if report.verdicts:
             parts.append("<ul class='verdicts'>" + "".join(f"<li>{_e(v)}</li>" for v in report.verdicts)
@@ -191,7 +231,8 @@ def render_report(report: Report) -> str:
         head = "".join(f"<th>{_e(h)}</th>" for h in t.header)
         body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in t.rows)
         parts += [f"<section><h2>{_e(t.title)}</h2>",
-                  f"<table class='results'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"]
+                  f"<div class='scroll'><table class='results'><thead><tr>{head}</tr></thead>"
+                  f"<tbody>{body}</tbody></table></div>"]
         if t.caption:
             parts.append(f"<p>{_e(t.caption)}</p>")
         parts.append("</section>")
@@ -215,11 +256,18 @@ def render_report(report: Report) -> str:
             parts.append(f"<figure><img alt='{_e(fig.caption)}' src='data:image/png;base64,{data}'>"
                          f"<figcaption>{_e(fig.caption)}</figcaption></figure>")
         parts.append("</section>")
-    if report.settings:
-        rows = "".join(f"<tr><th scope='row'>{_e(k)}</th><td>{_e(v)}</td></tr>"
-                       for k, v in _flatten(report.settings))
-        parts += ["<section><h2>Settings</h2>", f"<table class='settings'><tbody>{rows}</tbody></table>",
-                  "</section>"]
+    if report.settings or report.settings_by_filter:
+        parts.append("<section><h2>Settings</h2>")
+        if report.settings:
+            rows = "".join(f"<tr><th scope='row'>{_e(k)}</th><td>{_e(v)}</td></tr>"
+                           for k, v in _flatten(report.settings))
+            parts.append(f"<div class='scroll'><table class='settings'><tbody>{rows}</tbody></table></div>")
+        if report.settings_by_filter:
+            parts += ["<h3>Per filter</h3>",
+                      "<p class='hint'>Each filter's own settings (its run.json); highlighted rows differ "
+                      "between the filters.</p>" if len(report.settings_by_filter) > 1 else "",
+                      _settings_table(report.settings_by_filter)]
+        parts.append("</section>")
     parts += ["</main></body></html>", ""]
     return "\n".join(parts)
 

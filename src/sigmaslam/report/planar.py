@@ -1,6 +1,8 @@
-"""The planar SLAM report: a comparison folder of ``sigmaslam run --filters ...`` → one HTML page.
+"""The planar SLAM report: a ``sigmaslam run`` folder (one filter, or ``--filters`` several) → one page.
 
-:func:`planar_report` reads the folder written by :func:`sigmaslam.pipeline.write_comparison`::
+:func:`planar_report` reads a single run folder (``run.json`` and the files of
+:func:`sigmaslam.pipeline.write_run` in the folder itself) or the comparison folder written by
+:func:`sigmaslam.pipeline.write_comparison`::
 
     DIR/comparison.json                        rows (one per filter) and the paper's numbers
     DIR/<filter>/run.json, metrics.json        settings, summary, per-scan errors
@@ -26,9 +28,10 @@ from ..choices import RULE_NAMES
 from ..datasets.trajectory import read_tum
 from ..errors import InputError
 from ..eval.plots import color_for
-from .html import Figure, Report, TableRow, TextTable
+from .html import Figure, Report, TableRow, TextTable, _num
 
-__all__ = ["PAPER_MAX_POSITION_M", "planar_report", "reference_table", "scene_from_folder"]
+__all__ = ["PAPER_MAX_POSITION_M", "is_single_run", "planar_report", "reference_table", "run_folders",
+           "scene_from_folder"]
 
 #: the paper's maximum position error norm on the real Hannover set (§4.2, read off its text)
 PAPER_MAX_POSITION_M = {"ukf": 6.5, "ckf": 6.5, "rspkf": 4.0}
@@ -64,13 +67,32 @@ def _f(v) -> float:
     return float(v) if isinstance(v, int | float) and v is not None else float("nan")
 
 
+#: dash patterns of the 3D viewer's paths (canvas setLineDash), so that paths of filters that agree
+#: to millimetres, drawn on top of each other, stay visible; the odometry keeps its own dashes
+_VIEWER_DASH = {"ekf": [], "ukf": [9, 4], "ckf": [3, 3], "rspkf": [12, 3, 3, 3]}
+
+
+def is_single_run(folder: Path) -> bool:
+    """Whether ``folder`` is one run's folder (``run.json`` in it, no ``comparison.json``)."""
+    return (folder / "run.json").is_file() and not (folder / "comparison.json").exists()
+
+
+def run_folders(folder: Path) -> dict[str, Path]:
+    """Filter name → its run folder: the folder itself for a single run, else ``folder/<filter>``
+    for each filter of ``comparison.json``, in the order EKF, UKF, CKF, RSPKF."""
+    if is_single_run(folder):
+        return {str(_load_json(folder / "run.json").get("filter", "filter")): folder}
+    return {name: folder / name for name in _filters(folder)}
+
+
 def scene_from_folder(folder: Path, map_filter: str | None = None, max_planes: int = 2000) -> dict:
-    """The 3D viewer's scene: planes of ``map_filter``'s map and all paths of the comparison folder."""
-    filters = _filters(folder)
+    """The 3D viewer's scene: planes of ``map_filter``'s map and every path of the run folder(s)."""
+    runs = run_folders(folder)
+    filters = list(runs)
     if map_filter is None:
         map_filter = "rspkf" if "rspkf" in filters else filters[0]
     planes = []
-    mp = folder / map_filter / "map.json"
+    mp = runs[map_filter] / "map.json"
     if mp.exists():
         for row in _load_json(mp).get("planes", [])[:max_planes]:
             hull = row.get("hull")
@@ -78,7 +100,7 @@ def scene_from_folder(folder: Path, map_filter: str | None = None, max_planes: i
                 planes.append({"id": str(row.get("id", "")), "normal": np.round(row["normal"], 4).tolist(),
                                "polygon": np.round(np.asarray(hull, dtype=float), 3).tolist()})
     trajectories = []
-    first = folder / filters[0]
+    first = runs[filters[0]]
     truth = _positions(first / "groundtruth.tum")
     if truth is not None:
         trajectories.append({"name": "ground truth", "color": color_for("truth"), "points": truth,
@@ -88,10 +110,10 @@ def scene_from_folder(folder: Path, map_filter: str | None = None, max_planes: i
         trajectories.append({"name": "odometry only", "color": color_for("odometry"), "points": odo,
                              "dashed": True})
     for i, name in enumerate(filters):
-        pts = _positions(folder / name / "trajectory.tum")
+        pts = _positions(runs[name] / "trajectory.tum")
         if pts is not None:
             trajectories.append({"name": name.upper(), "color": color_for(name, i), "points": pts,
-                                 "dashed": False})
+                                 "dashed": False, "dash": _VIEWER_DASH.get(name, [2 + i, 2])})
     return {"planes": planes, "trajectories": trajectories, "map_filter": map_filter}
 
 
@@ -103,14 +125,29 @@ def _filters(folder: Path) -> list[str]:
     return sorted(names, key=lambda n: (FILTER_ORDER.index(n) if n in FILTER_ORDER else 99, n))
 
 
-def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM with four Gaussian filters",
-                  extra_settings: dict | None = None, notes: list[str] | None = None) -> Report:
-    """Build the report of a comparison folder (see the module docstring)."""
-    folder = Path(folder)
+def _comparison_rows(folder: Path) -> tuple[dict[str, dict], str]:
+    """Summary row per filter (``comparison.json``, or a single run's ``run.json`` summary) and the
+    dataset's name."""
+    if is_single_run(folder):
+        run = _load_json(folder / "run.json")
+        name = str(run.get("filter", "filter"))
+        return {name: run.get("summary", {}) | {"filter": name}}, str(run.get("dataset", "")) or folder.name
     comp = _load_json(folder / "comparison.json")
-    filters = _filters(folder)
-    rows_by_name = {str(r["filter"]): r for r in comp.get("rows", [])}
-    dataset = str(comp.get("dataset", "")) or folder.name
+    return ({str(r["filter"]): r for r in comp.get("rows", [])},
+            str(comp.get("dataset", "")) or folder.name)
+
+
+def planar_report(folder: str | Path, *, title: str | None = None,
+                  extra_settings: dict | None = None, notes: list[str] | None = None) -> Report:
+    """Build the report of a run or comparison folder (see the module docstring)."""
+    folder = Path(folder)
+    single = is_single_run(folder)
+    rows_by_name, dataset = _comparison_rows(folder)
+    runs = run_folders(folder)
+    filters = list(runs)
+    if title is None:
+        title = (f"sigmaslam: planar SLAM with {filters[0].upper()}" if single
+                 else "sigmaslam: planar SLAM with four Gaussian filters")
     table: list[TableRow] = []
     for name in filters:
         r = rows_by_name[name]
@@ -128,7 +165,7 @@ def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM wi
     first = rows_by_name[filters[0]]
     baseline = None
     if "odometry_position_max_m" in first:
-        odo_rot = _odometry_rotation(folder / filters[0] / "metrics.json")
+        odo_rot = _odometry_rotation(runs[filters[0]] / "metrics.json")
         table.append(TableRow(name="odometry only", mean_position=_f(first.get("odometry_position_mean_m")),
                               max_position=_f(first.get("odometry_position_max_m")),
                               rmse_position=odo_rot.get("rmse_position", float("nan")),
@@ -136,11 +173,11 @@ def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM wi
                               max_rotation_deg=odo_rot.get("max_deg", float("nan")),
                               note="baseline"))
         baseline = "odometry only"
-    run = _load_json(folder / filters[0] / "run.json")
+    per_filter = {name.upper(): _load_json(runs[name] / "run.json").get("settings", {}) for name in filters}
     settings: dict = {"dataset": dataset, "filters": ", ".join(filters), "scans": first.get("n_scans"),
-                      **(extra_settings or {}), "slam": run.get("settings", {})}
+                      **(extra_settings or {})}
     report = Report(title=title, subtitle=f"Dataset: {dataset}", rows=table, settings=settings,
-                    baseline=baseline)
+                    baseline=baseline, settings_by_filter=per_filter)
     report.paragraphs.append(
         "Errors are the position error norm ‖p̂ − p‖ and the rotation error norm ∠(R̂ᵀR) per scan against "
         "ground truth, without alignment (the estimate starts at the first pose and stays in the "
@@ -148,22 +185,42 @@ def planar_report(folder: str | Path, *, title: str = "sigmaslam: planar SLAM wi
         "average of the 6-DoF pose NEES (6 for a consistent filter). The paper's column is its maximum "
         "position error on the real Hannover campus data (468 scans), not on this dataset.")
     report.verdicts += _verdicts(rows_by_name, filters)
+    report.verdicts += _ties(table[:len(filters)])
     report.paragraphs += list(notes or [])
     for name, caption in _FIGURES:
         p = folder / name
         if p.exists():
+            if not single and name != "fig3_odometry_error.png":
+                caption += (" Lower panel: each filter's error minus the baseline filter's, in millimetres "
+                            "(millidegrees), so filters that agree to millimetres can be told apart.")
             report.figures.append(Figure(caption, p.read_bytes()))
     map_filter = "rspkf" if "rspkf" in filters else filters[0]
-    fig5 = folder / map_filter / "fig5_map.png"
+    fig5 = runs[map_filter] / "fig5_map.png"
     if fig5.exists():
         caption = (f"Planar map and paths of {map_filter.upper()}: estimated path with 2σ position "
                    "ellipses, ground truth and odometry (the paper's Fig. 5).")
         report.figures.insert(0, Figure(caption, fig5.read_bytes()))
     report.scene = scene_from_folder(folder, map_filter)
-    table_ref = reference_table(folder, filters)
+    table_ref = reference_table(runs)
     if table_ref is not None:
         report.tables.append(table_ref)
     return report
+
+
+def _ties(rows: list[TableRow]) -> list[str]:
+    """Ties stated as ties: the filters whose errors agree to the table's three significant digits
+    (the table then highlights none of them as best)."""
+    out = []
+    if len(rows) < 2:
+        return out
+    for attr, label, unit in (("max_position", "maximum position error", "m"),
+                              ("mean_position", "mean position error", "m")):
+        shown = [_num(getattr(r, attr)) for r in rows]
+        if shown[0] != "–" and len(set(shown)) == 1:
+            names = ", ".join(r.name for r in rows)
+            out.append(f"Tie: {names} have the same {label} to three significant digits ({shown[0]} {unit}); "
+                       "the figures' lower panels show the differences to the baseline filter.")
+    return out
 
 
 def _pair(stats: dict | None, scale: float = 1.0) -> str:
@@ -172,12 +229,15 @@ def _pair(stats: dict | None, scale: float = 1.0) -> str:
     return f"{scale * _f(stats.get('mean')):.3f} / {scale * _f(stats.get('max')):.3f}"
 
 
-def reference_table(folder: Path, filters: list[str]) -> TextTable | None:
-    """Each filter next to the batch smoothing reference (``sigmaslam reference``) of its own run:
-    errors, the ratio filter / reference and the time per step; ``None`` when no run has one."""
+def reference_table(runs: dict[str, Path] | Path, filters: list[str] | None = None) -> TextTable | None:
+    """Each filter next to the batch smoothing reference (``sigmaslam reference``) of its own run
+    (``runs``: filter → run folder, or a comparison folder with the ``filters`` in it): errors, the
+    ratio filter / reference and the time per step; ``None`` when no run has one."""
+    if not isinstance(runs, dict):
+        runs = {name: Path(runs) / name for name in filters or []}
     rows = []
-    for name in filters:
-        metrics = folder / name / "metrics.json"
+    for name, run_dir in runs.items():
+        metrics = run_dir / "metrics.json"
         ref = _load_json(metrics).get("reference") if metrics.exists() else None
         if not ref:
             continue

@@ -2,7 +2,8 @@
  *
  * No dependencies, no network. Reads the scene from the JSON element with id "scene-data":
  *   {"planes": [{"id": str, "polygon": [[x,y,z],...], "normal": [nx,ny,nz]}],
- *    "trajectories": [{"name": str, "color": "#rrggbb", "points": [[x,y,z],...], "dashed": bool}],
+ *    "trajectories": [{"name": str, "color": "#rrggbb", "points": [[x,y,z],...], "dashed": bool,
+ *                      "dash": [on, off, ...] (optional: its own pattern, overrides dashed)}],
  *    "up": "z"}
  * Drag to rotate, wheel to zoom, shift-drag or right-drag to pan, double-click to reset.
  * Polygons are depth-sorted (painter's algorithm) under a perspective camera; paths are drawn on top.
@@ -116,7 +117,7 @@
         } else {
           ctx.strokeStyle = it.t.color || "#d62728";
           ctx.lineWidth = 2.2;
-          ctx.setLineDash(it.t.dashed ? [5, 4] : []);
+          ctx.setLineDash(it.t.dash || (it.t.dashed ? [5, 4] : []));
           ctx.stroke();
         }
       });
