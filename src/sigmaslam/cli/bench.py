@@ -12,6 +12,7 @@ BENCHMARKS: dict[str, str] = {
     "crlb": "crlb",
     "datasets": "datasets",
     "filters": "filters",
+    "fixedcost": "fixedcost",
     "long": "long_sequence",
     "planar3d": "planar3d",
     "planes": "planes",

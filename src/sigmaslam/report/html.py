@@ -163,8 +163,9 @@ def _table(rows: list[TableRow], baseline: str | None, columns: dict[str, str] |
     # "best" only when one filter is lower to the digits shown; equal numbers are a tie, not best
     n_best = sum(1 for r in rows if best is not None and r.name != baseline
                  and _num(r.max_position) == _num(best))
+    n_filters = sum(1 for r in rows if r.name != baseline)
     for r in rows:
-        is_best = (best is not None and r.name != baseline and n_best == 1 and len(rows) > 1
+        is_best = (best is not None and r.name != baseline and n_best == 1 and n_filters > 1
                    and _num(r.max_position) == _num(best))
         note = f" <small>{_e(r.note)}</small>" if r.note else ""
         cells = [f"<th scope='row'>{_e(r.name)}{note}</th>"]
