@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
@@ -110,7 +111,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     from click.core import ParameterSource
 
     from ..errors import ParameterError
-    from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+    from ..pipeline.figure_pool import FigurePool
     from .configs import RunConfig
 
     if filters is not None and ctx.get_parameter_source("filter_name") is ParameterSource.COMMANDLINE:
@@ -128,6 +129,16 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
+    with contextlib.ExitStack() as stack:
+        # the figure processes start now and import matplotlib while the filter runs
+        pool = stack.enter_context(FigurePool()) if config.outputs.figures else None
+        _run(config, dataset, out, pool)
+
+
+def _run(config, dataset: Path, out: Path, pool) -> None:
+    """The run of ``sigmaslam run`` after its options are checked (figures drawn by ``pool``)."""
+    from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+
     scans = open_scans(dataset)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
@@ -144,7 +155,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
             results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
                                   max_scans=max_scans, progress=progress, description=description,
                                   workers=workers)
-        write_comparison(results, out, figures=figures, config_toml=toml)
+        write_comparison(results, out, figures=figures, config_toml=toml, pool=pool)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
             click.echo(constraints_line(r))
@@ -154,7 +165,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
             result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
                                      max_scans=max_scans, progress=progress, description=description,
                                      workers=workers)
-        write_run(result, out, figures=figures, config_toml=toml)
+        write_run(result, out, figures=figures, config_toml=toml, pool=pool)
         if result.metrics:
             m = result.metrics
             click.echo(f"{result.filter}: position error mean {m['position_error']['mean']:.3f} m, "

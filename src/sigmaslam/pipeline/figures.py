@@ -6,7 +6,9 @@ from :mod:`sigmaslam.eval.plots`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -60,6 +62,85 @@ def figure_odometry_error(odometry: Array, truth: Array, scans: Array | None = N
     return fig
 
 
+@dataclass
+class RunFigureData:
+    """What the figures of one run need, picklable (a :class:`~sigmaslam.pipeline.run.RunResult`
+    holds its association log in a temporary file): sent to the processes of a
+    :class:`~sigmaslam.pipeline.figure_pool.FigurePool`. ``polygons`` are the landmarks' hulls
+    (:func:`landmark_polygons`), computed once by the caller."""
+
+    filter: str
+    scans: Array
+    poses: Array
+    P_vehicle: Array
+    odometry: Array
+    ground_truth: Array | None
+    landmarks: dict
+    polygons: dict
+
+    @classmethod
+    def of(cls, result) -> RunFigureData:
+        """The figure data of a run result."""
+        if isinstance(result, cls):
+            return result
+        return cls(result.filter, np.asarray(result.scans), result.poses, result.P_vehicle, result.odometry,
+                   result.ground_truth, dict(result.landmarks),
+                   landmark_polygons(result.plane_map, result.landmarks))
+
+
+FigureJob = tuple[Callable, tuple, str]
+
+
+def run_figure_jobs(result) -> list[FigureJob]:
+    """The figures of one run folder as ``(function, args, file name)``: Fig. 5 always, Figs 6, 7
+    and 3 when the run has ground truth (Fig. 3 from three scans on)."""
+    d = RunFigureData.of(result)
+    jobs: list[FigureJob] = [(figure_map, (d, d.ground_truth, d.odometry), "fig5_map.png")]
+    if d.ground_truth is not None:
+        jobs += [(figure_errors, ([d], "position"), "fig6_position_error.png"),
+                 (figure_errors, ([d], "rotation"), "fig7_rotation_error.png")]
+        if len(d.scans) > 2:
+            jobs.append((figure_odometry_error, (d.odometry, d.ground_truth, d.scans),
+                         "fig3_odometry_error.png"))
+    return jobs
+
+
+def comparison_figure_jobs(results: list) -> list[FigureJob]:
+    """The joint figures of a comparison folder (Figs 6, 7 with one line per filter and the
+    difference panel, Fig. 3 of the shared odometry); none without ground truth."""
+    if not results or results[0].ground_truth is None:
+        return []
+    ds = [RunFigureData(r.filter, np.asarray(r.scans), r.poses, r.P_vehicle, r.odometry, r.ground_truth,
+                        {}, {}) for r in results]
+    jobs: list[FigureJob] = [(figure_errors, (ds, "position"), "fig6_position_error.png"),
+                             (figure_errors, (ds, "rotation"), "fig7_rotation_error.png")]
+    if len(ds[0].scans) > 2:
+        jobs.append((figure_odometry_error, (ds[0].odometry, ds[0].ground_truth, ds[0].scans),
+                     "fig3_odometry_error.png"))
+    return jobs
+
+
+class PendingFigures:
+    """Figures being drawn into a folder: by a pool's processes (started at once) or, without a
+    pool, here when :meth:`wait` is called. :meth:`wait` returns when every file is written and
+    raises the first drawing error."""
+
+    def __init__(self, jobs: list[FigureJob], folder: Path, pool=None):
+        self._jobs, self._folder, self._pool = jobs, Path(folder), pool
+        self._futures = ([pool.submit(fn, args, self._folder / name) for fn, args, name in jobs]
+                         if pool is not None else [])
+
+    def wait(self) -> None:
+        if self._pool is None:
+            from ..eval.plots import save_figure
+
+            for fn, args, name in self._jobs:
+                save_figure(fn(*args), self._folder / name)
+            return
+        for fut in self._futures:
+            fut.result()
+
+
 def landmark_polygons(plane_map, landmarks: Mapping[int, tuple[Array, Array]]) -> dict[int, Array]:
     """Each landmark's hull as a polygon on its current plane, by id."""
     polys = {}
@@ -79,7 +160,8 @@ def figure_map(
     k: float = 2.0,
 ) -> Figure:
     """Fig. 5: top view of the planar map (landmark hulls), estimated path with ``k``-σ position
-    ellipses every ``every`` scans, the true path and the odometry-only path.
+    ellipses every ``every`` scans, the true path and the odometry-only path (``result``: a run
+    result or its :class:`RunFigureData`).
 
     Roughly horizontal planes (ground) are filled lightly; vertical ones (walls) are drawn as their
     footprint outline.
@@ -88,7 +170,8 @@ def figure_map(
 
     fig = new_figure(8, 7, (0.8, 0.2, 0.55, 0.4))
     ax = fig.add_subplot(1, 1, 1)
-    polys = landmark_polygons(result.plane_map, result.landmarks)
+    polys = (result.polygons if isinstance(result, RunFigureData)
+             else landmark_polygons(result.plane_map, result.landmarks))
     vertical = {lid: abs(result.landmarks[lid][0][2]) for lid in polys}
     flat = [p[:, :2] for lid, p in polys.items() if vertical[lid] > 0.7]
     walls = [p[:, :2] for lid, p in polys.items() if vertical[lid] <= 0.7]

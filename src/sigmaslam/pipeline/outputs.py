@@ -27,10 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from ..datasets.trajectory import write_kitti, write_tum
-from ..eval.plots import save_figure
 from ..outputs import atomic_output_dir, software_versions
 from .constraints import constraint_summary
-from .figures import figure_errors, figure_map, figure_odometry_error, landmark_polygons
+from .figures import PendingFigures, comparison_figure_jobs, landmark_polygons, run_figure_jobs
 
 #: the paper's §4.2 figures on the real Hannover data (read off its text)
 PAPER_NUMBERS = {
@@ -97,8 +96,11 @@ def summary(result) -> dict:
     return row
 
 
-def write_run_files(result, folder: Path, figures: bool = True) -> None:
-    """Write one run's files into an existing ``folder`` (see the module docstring)."""
+def write_run_files(result, folder: Path, figures: bool = True, pool=None) -> None:
+    """Write one run's files into an existing ``folder`` (see the module docstring); the figures
+    by the processes of ``pool`` (a :class:`~sigmaslam.pipeline.figure_pool.FigurePool`) while
+    the other files are written, when one is given."""
+    pending = PendingFigures(run_figure_jobs(result), folder, pool) if figures else None
     write_tum(folder / "trajectory.tum", result.poses, result.timestamps)
     write_kitti(folder / "trajectory.kitti", result.poses)
     write_tum(folder / "odometry.tum", result.odometry, result.timestamps)
@@ -125,15 +127,8 @@ def write_run_files(result, folder: Path, figures: bool = True) -> None:
                                 "software": software_versions()})
     if result.metrics:
         _json(folder / "metrics.json", result.metrics)
-    if figures:
-        fig = figure_map(result, result.ground_truth, result.odometry)
-        save_figure(fig, folder / "fig5_map.png")
-        if result.ground_truth is not None:
-            save_figure(figure_errors([result], "position"), folder / "fig6_position_error.png")
-            save_figure(figure_errors([result], "rotation"), folder / "fig7_rotation_error.png")
-            if len(result.scans) > 2:
-                save_figure(figure_odometry_error(result.odometry, result.ground_truth, result.scans),
-                            folder / "fig3_odometry_error.png")
+    if pending is not None:
+        pending.wait()
 
 
 def write_config(folder: Path, config_toml: str | None) -> None:
@@ -143,11 +138,11 @@ def write_config(folder: Path, config_toml: str | None) -> None:
 
 
 def write_run(result, out_dir: str | os.PathLike[str], figures: bool = True,
-              config_toml: str | None = None) -> Path:
-    """Write one run folder atomically (with ``config.toml`` when ``config_toml`` is given);
-    returns its path."""
+              config_toml: str | None = None, pool=None) -> Path:
+    """Write one run folder atomically (with ``config.toml`` when ``config_toml`` is given; the
+    figures drawn by ``pool``'s processes when given); returns its path."""
     with atomic_output_dir(out_dir) as tmp:
-        write_run_files(result, tmp, figures)
+        write_run_files(result, tmp, figures, pool)
         write_config(tmp, config_toml)
     return Path(out_dir)
 
@@ -183,23 +178,20 @@ def comparison_markdown(rows: list[dict]) -> str:
 
 
 def write_comparison(results: list, out_dir: str | os.PathLike[str], figures: bool = True,
-                     config_toml: str | None = None) -> Path:
+                     config_toml: str | None = None, pool=None) -> Path:
     """Write ``DIR/<filter>/`` run folders, ``comparison.json``, ``comparison.md``, joint figures
-    and ``DIR/config.toml`` when ``config_toml`` is given."""
+    (by ``pool``'s processes when given) and ``DIR/config.toml`` when ``config_toml`` is given."""
     with atomic_output_dir(out_dir) as tmp:
         write_config(tmp, config_toml)
+        joint = PendingFigures(comparison_figure_jobs(results), tmp, pool) if figures else None
         for r in results:
             sub = tmp / r.filter
             sub.mkdir()
-            write_run_files(r, sub, figures)
+            write_run_files(r, sub, figures, pool)
         rows = [summary(r) for r in results]
         _json(tmp / "comparison.json", {"dataset": results[0].dataset if results else "",
                                         "rows": rows, "paper": PAPER_NUMBERS})
         (tmp / "comparison.md").write_text(comparison_markdown(rows), encoding="utf-8")
-        if figures and results and results[0].ground_truth is not None:
-            save_figure(figure_errors(results, "position"), tmp / "fig6_position_error.png")
-            save_figure(figure_errors(results, "rotation"), tmp / "fig7_rotation_error.png")
-            if len(results[0].scans) > 2:
-                save_figure(figure_odometry_error(results[0].odometry, results[0].ground_truth,
-                                                  results[0].scans), tmp / "fig3_odometry_error.png")
+        if joint is not None:
+            joint.wait()
     return Path(out_dir)
