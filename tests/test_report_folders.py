@@ -214,3 +214,22 @@ def test_progress_rate_is_not_infinite():
     task = bar.tasks[0]
     assert task.fields["rate"] == ""  # no rate from an interval too short to time
     assert np.isfinite(task.completed)
+
+
+def test_figures_drawn_by_the_pool_are_the_ones_drawn_in_process(tmp_path):
+    from pipeline_world import sequence
+    from sigmaslam.pipeline import SlamSettings, run_planar_slam, write_comparison
+    from sigmaslam.pipeline.figure_pool import FigurePool
+
+    seq, truth = sequence(5, seed=2)
+    results = [run_planar_slam(seq, name, settings=SlamSettings(seed=1), ground_truth=truth)
+               for name in ("ekf", "ukf")]
+    write_comparison(results, tmp_path / "cmp-here")  # run folders and joint figures
+    with FigurePool(2) as pool:
+        write_comparison(results, tmp_path / "cmp-pool", pool=pool)
+    for a, b in (("cmp-here", "cmp-pool"),):
+        pngs = sorted(p.relative_to(tmp_path / a) for p in (tmp_path / a).rglob("*.png"))
+        assert len(pngs) >= 4
+        assert pngs == sorted(p.relative_to(tmp_path / b) for p in (tmp_path / b).rglob("*.png"))
+        for rel in pngs:
+            assert (tmp_path / a / rel).read_bytes() == (tmp_path / b / rel).read_bytes(), rel
