@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sigmaslam.cli.main import COMMANDS, main
 from sigmaslam.eval.plots import figure_to_png, plot_error_over_time
@@ -233,3 +234,18 @@ def test_figures_drawn_by_the_pool_are_the_ones_drawn_in_process(tmp_path):
         assert pngs == sorted(p.relative_to(tmp_path / b) for p in (tmp_path / b).rglob("*.png"))
         for rel in pngs:
             assert (tmp_path / a / rel).read_bytes() == (tmp_path / b / rel).read_bytes(), rel
+
+
+def _broken_figure():
+    raise ValueError("no such data")
+
+
+def test_a_figure_that_cannot_be_drawn_is_an_error_not_a_missing_file(tmp_path):
+    from sigmaslam.pipeline.figure_pool import FigurePool
+
+    with FigurePool(1) as pool:
+        batch = pool.start([(_broken_figure, (), tmp_path / "x.png")])
+        with pytest.raises(RuntimeError, match="no such data"):
+            batch.wait()
+        ok = pool.start([])  # the pool still serves after a failed batch
+        ok.wait()

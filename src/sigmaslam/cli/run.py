@@ -111,7 +111,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     from click.core import ParameterSource
 
     from ..errors import ParameterError
-    from ..pipeline.figure_pool import FigurePool
+    from ..pipeline.figure_pool import figure_pool_or_none
     from .configs import RunConfig
 
     if filters is not None and ctx.get_parameter_source("filter_name") is ParameterSource.COMMANDLINE:
@@ -131,7 +131,9 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing option '--out'.")
     with contextlib.ExitStack() as stack:
         # the figure processes start now and import matplotlib while the filter runs
-        pool = stack.enter_context(FigurePool()) if config.outputs.figures else None
+        pool = figure_pool_or_none() if config.outputs.figures else None
+        if pool is not None:
+            stack.enter_context(pool)
         _run(config, dataset, out, pool)
 
 

@@ -1,16 +1,19 @@
 """Figures drawn by worker processes, started before the filter runs.
 
-Drawing a run's figures costs about as much as importing matplotlib plus ~0.1-0.4 s of CPU per
-figure (docs/benchmarks.md, "Fixed cost of a run"); done in the run's own process after the
-filter, all of it is added to the run's wall time. A :class:`FigurePool` forks its processes
-when it is created — the command line creates it before the filter starts — and each imports
-matplotlib at once, while the filter runs; at the end the figures are drawn by the processes in
-parallel while the caller writes the other files.
+Drawing a run's figures costs the import of matplotlib (about 0.65 s of CPU) plus 0.1-0.4 s of
+CPU per figure (docs/benchmarks.md, "Fixed cost of a run"); done in the run's own process after
+the filter, all of it adds to the run's wall time. A :class:`FigurePool` forks one process when it
+is created — the command line creates it before the filter starts — which imports matplotlib at
+once, while the filter runs. Each batch of figures (:meth:`FigurePool.start`) is then drawn by up
+to ``processes`` children forked from that warm process (so matplotlib is imported once, not
+once per process), in parallel, while the caller writes its other files; :meth:`Batch.wait`
+returns when every file is written.
 
 The jobs are module-level drawing functions of :mod:`sigmaslam.pipeline.figures` with picklable
-arguments (:class:`~sigmaslam.pipeline.figures.RunFigureData`, arrays), so a job's result is the
-same PNG file as drawing it in the caller. The processes ignore Ctrl-C (the caller handles it and
-shuts the pool down) and exit on their own when the caller dies.
+arguments (:class:`~sigmaslam.pipeline.figures.RunFigureData`, arrays), so a job's file is the
+same PNG as drawing it in the caller. The processes ignore Ctrl-C (the caller handles it) and end
+when the caller dies. Where processes cannot be forked, :class:`FigurePool` is not available
+(:func:`figure_pool_or_none` gives ``None`` and the caller draws in process).
 """
 
 from __future__ import annotations
@@ -19,17 +22,55 @@ import multiprocessing
 import os
 import signal
 import threading
-from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
+import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .stream import _watch_parent, usable_cpus
 
-__all__ = ["FigurePool"]
+__all__ = ["Batch", "FigurePool", "figure_pool_or_none"]
+
+#: one figure job: drawing function, its arguments, the file to write
+Job = tuple[Callable, tuple, Path]
 
 
-def _warm(parent: int) -> None:
-    """Worker initializer: ignore Ctrl-C, exit with the parent, import matplotlib now."""
+def _draw_share(jobs: Sequence[Job]) -> None:
+    from ..eval.plots import save_figure
+
+    for function, args, path in jobs:
+        save_figure(function(*args), path)
+
+
+def _run_batch(jobs: list[Job], processes: int) -> list[str]:
+    """Draw ``jobs`` in up to ``processes`` forked children; the error texts of failed children."""
+    shares = [jobs[i::processes] for i in range(min(processes, len(jobs)))]
+    children = []
+    for share in shares:
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: draw, report an error through the pipe, exit without cleanup
+            os.close(r)
+            code = 0
+            try:
+                _draw_share(share)
+            except BaseException:
+                os.write(w, traceback.format_exc().encode()[-4000:])
+                code = 1
+            os._exit(code)
+        os.close(w)
+        children.append((pid, r))
+    errors = []
+    for pid, r in children:
+        with os.fdopen(r, "rb") as fh:
+            text = fh.read().decode(errors="replace")
+        _, status = os.waitpid(pid, 0)
+        if status != 0:
+            errors.append(text or f"figure process ended with status {status}")
+    return errors
+
+
+def _serve(conn, parent: int, processes: int) -> None:
+    """The warm process: import matplotlib, then draw each batch received, reply with its errors."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     import matplotlib
@@ -38,48 +79,93 @@ def _warm(parent: int) -> None:
     import matplotlib.figure  # the import is the point: done while the filter runs
     from matplotlib.backends import backend_agg  # noqa: F401
 
+    from . import figures  # noqa: F401  (and the drawing code)
 
-def _started() -> int:
-    return os.getpid()
+    while True:
+        try:
+            batch = conn.recv()
+        except EOFError:
+            return
+        if batch is None:
+            return
+        try:
+            conn.send(_run_batch(batch, processes))
+        except BaseException:
+            conn.send([traceback.format_exc()])
 
 
-def draw(function: Callable, args: tuple, path: str | os.PathLike[str]) -> str:
-    """Draw ``function(*args)`` (a Figure) and save it to ``path``; runs in a pool process."""
-    from ..eval.plots import save_figure
+class Batch:
+    """Figures being drawn by a :class:`FigurePool`; :meth:`wait` until their files exist."""
 
-    save_figure(function(*args), path)
-    return os.fspath(path)
+    def __init__(self, pool: FigurePool, number: int):
+        self._pool, self.number = pool, number
+
+    def wait(self) -> None:
+        """Return when every figure of the batch is written; raise if one could not be drawn."""
+        errors = self._pool._reply(self.number)
+        if errors:
+            raise RuntimeError("drawing a figure failed:\n" + errors[0])
 
 
 class FigurePool:
-    """Processes that draw figures (see the module docstring). Use it as a context manager.
+    """The warm figure process and its drawing children (see the module docstring); use it as a
+    context manager.
 
     Args:
-        processes: worker processes (default: up to two, one per usable CPU).
+        processes: children drawing one batch in parallel (default: up to two, one per CPU).
     """
 
     def __init__(self, processes: int | None = None):
         self.processes = max(1, min(2, usable_cpus()) if processes is None else processes)
-        methods = multiprocessing.get_all_start_methods()
-        context = multiprocessing.get_context("fork" if "fork" in methods else None)
-        self._pool = ProcessPoolExecutor(max_workers=self.processes, mp_context=context,
-                                         initializer=_warm, initargs=(os.getpid(),))
-        for _ in range(self.processes):  # start them now, so their imports overlap the filter
-            self._pool.submit(_started)
+        context = multiprocessing.get_context("fork")
+        self._conn, child = context.Pipe()
+        self._proc = context.Process(target=_serve, args=(child, os.getpid(), self.processes),
+                                     name="sigmaslam-figures", daemon=True)
+        self._proc.start()
+        child.close()
+        self._sent = 0
+        self._replies: dict[int, list[str]] = {}
+        self._received = 0
 
-    def submit(self, function: Callable, args: tuple, path: str | os.PathLike[str]) -> Future:
-        """Draw ``function(*args)`` into ``path`` in a pool process; the future gives the path."""
-        return self._pool.submit(draw, function, args, Path(path))
+    def start(self, jobs: Sequence[tuple[Callable, tuple, str | os.PathLike[str]]]) -> Batch:
+        """Start drawing ``(function, args, path)`` jobs; returns the batch to wait for."""
+        self._conn.send([(fn, args, Path(path)) for fn, args, path in jobs])
+        self._sent += 1
+        return Batch(self, self._sent)
+
+    def _reply(self, number: int) -> list[str]:
+        while number not in self._replies:
+            try:
+                reply = self._conn.recv()
+            except EOFError:
+                raise RuntimeError("the figure process ended before drawing its figures") from None
+            self._received += 1
+            self._replies[self._received] = reply
+        return self._replies.pop(number)
 
     def close(self) -> None:
-        """Wait for the submitted figures and stop the processes."""
-        self._pool.shutdown(wait=True, cancel_futures=False)
+        """Stop the warm process (after the batches sent so far are drawn)."""
+        if self._proc.is_alive():
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+            self._proc.join(timeout=30)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._conn.close()
 
     def __enter__(self) -> FigurePool:
         return self
 
     def __exit__(self, *exc) -> None:
-        if exc[0] is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-        else:
-            self.close()
+        if exc[0] is not None and self._proc.is_alive():
+            self._proc.terminate()
+        self.close()
+
+
+def figure_pool_or_none(processes: int | None = None) -> FigurePool | None:
+    """A :class:`FigurePool`, or ``None`` where processes cannot be forked (draw in process)."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    return FigurePool(processes)

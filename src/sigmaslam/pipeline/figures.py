@@ -127,18 +127,17 @@ class PendingFigures:
 
     def __init__(self, jobs: list[FigureJob], folder: Path, pool=None):
         self._jobs, self._folder, self._pool = jobs, Path(folder), pool
-        self._futures = ([pool.submit(fn, args, self._folder / name) for fn, args, name in jobs]
-                         if pool is not None else [])
+        self._batch = (pool.start([(fn, args, self._folder / name) for fn, args, name in jobs])
+                       if pool is not None and jobs else None)
 
     def wait(self) -> None:
-        if self._pool is None:
-            from ..eval.plots import save_figure
-
-            for fn, args, name in self._jobs:
-                save_figure(fn(*args), self._folder / name)
+        if self._batch is not None:
+            self._batch.wait()
             return
-        for fut in self._futures:
-            fut.result()
+        from ..eval.plots import save_figure
+
+        for fn, args, name in self._jobs:
+            save_figure(fn(*args), self._folder / name)
 
 
 def landmark_polygons(plane_map, landmarks: Mapping[int, tuple[Array, Array]]) -> dict[int, Array]:
