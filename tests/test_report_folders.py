@@ -168,6 +168,10 @@ def test_unwritable_out_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["synth", "--scans", "1", "--out", str(blocker / "world")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and str(blocker) in err[0]
+    # a run is refused before it starts, not after its scans
+    assert main(["run", str(tmp_path), "--out", str(blocker / "a" / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {blocker}: is not a folder, so {blocker / 'a' / 'b'} cannot be created"]
 
 
 def test_folders_and_files_follow_the_umask(tmp_path):

@@ -88,6 +88,19 @@ def check_replaceable(out: str | os.PathLike[str], kind: str = "result") -> None
     raise SigmaslamError(f"{out}: refusing to replace it: it is {what}; choose a new output folder")
 
 
+def check_writable_parent(out: str | os.PathLike[str]) -> None:
+    """Raise unless ``out`` could be created: its nearest existing ancestor must be a folder this
+    process may write into (checked before a command's work starts, so that a run does not fail
+    at its end on a path it could never write)."""
+    parent = Path(out).absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SigmaslamError(f"{parent}: is not a folder, so {out} cannot be created")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SigmaslamError(f"{parent}: not writable (Permission denied), so {out} cannot be created")
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out: str | os.PathLike[str], kind: str = "result") -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success.

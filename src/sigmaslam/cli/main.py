@@ -56,7 +56,7 @@ OUT_FOLDER_KINDS: dict[str, str] = {"run": "result", "sim2d": "result", "slam2d"
 def _check_out_first(command: click.Command, kind: str) -> click.Command:
     import functools
 
-    from ..outputs import check_replaceable
+    from ..outputs import check_replaceable, check_writable_parent
 
     if getattr(command, "_out_checked", False) or command.callback is None:
         return command
@@ -66,6 +66,7 @@ def _check_out_first(command: click.Command, kind: str) -> click.Command:
     def checked(*args, **kwargs):
         if kwargs.get("out") is not None:
             check_replaceable(kwargs["out"], kind)
+            check_writable_parent(kwargs["out"])
         return original(*args, **kwargs)
 
     command.callback = checked
