@@ -864,6 +864,27 @@ def test_fuzz_pcd(data):
 
 
 @FUZZ
+@given(st.data())
+@bounded
+def test_fuzz_pcd_compressed(data):
+    """binary_compressed: sizes that may or may not agree with the header, then random LZF tokens."""
+    import struct
+
+    n = data.draw(st.integers(0, 5))
+    header = ["VERSION 0.7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1 1 1", f"WIDTH {n}",
+              "HEIGHT 1", f"POINTS {n}", "DATA binary_compressed"]
+    if data.draw(st.booleans()):
+        header = _mutate_header(data.draw, header)
+    tokens = data.draw(st.binary(min_size=0, max_size=80))
+    sizes = (len(tokens) + data.draw(st.integers(-2, 2)),
+             12 * n + data.draw(st.sampled_from([0, 0, 0, 4, -4])))
+    body = struct.pack("<II", *(max(v, 0) for v in sizes))[: data.draw(st.sampled_from([8, 8, 8, 5]))]
+    raw = ("\n".join(header) + "\n").encode() + body + tokens
+    with tempfile.TemporaryDirectory() as d:
+        _check_points(_write(d, "cloud.pcd", raw))
+
+
+@FUZZ
 @given(data=numeric_files(3, max_lines=8), commas=st.booleans())
 @bounded
 def test_fuzz_xyz(data, commas):

@@ -1,4 +1,5 @@
-"""Point files of other tools: ``.npy``, ``.ply`` (ascii, binary), ``.pcd`` (ascii, binary), ``.xyz``.
+"""Point files of other tools: ``.npy``, ``.ply`` (ascii, binary), ``.pcd`` (ascii, binary,
+binary_compressed), ``.xyz``.
 
 Points are taken as they are, in metres, in the sensor's right-handed frame (the convention of
 these formats in robotics); no unit or handedness conversion. Organized clouds keep their grid:
@@ -9,6 +10,7 @@ mark grid cells without a return. ``np.load`` never unpickles (``allow_pickle=Fa
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +18,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from .base import ScanPoints, range_mask
+from .lzf import LzfError, lzf_decompress
 from .text import format_exact, read_numeric_table, read_text
 
 Array = NDArray[np.float64]
+
+#: most bytes an LZF stream can expand to per compressed byte (a 3-byte reference writes 264)
+_LZF_MAX_RATIO = 88
 
 #: file suffixes this module reads
 POINT_SUFFIXES = (".npy", ".ply", ".pcd", ".xyz")
@@ -157,7 +163,52 @@ def _read_ply(path: Path) -> tuple[Array, Array | None]:
     return xyz, inten
 
 
-def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
+def _pcd_compressed_columns(path: Path, raw: bytes, start: int, n: int,
+                            field_columns: list[tuple[str, list[str]]]) -> dict[str, Array]:
+    """The columns of a PCD ``DATA binary_compressed`` body (PCL's layout).
+
+    After the header: ``compressed_size`` and ``uncompressed_size`` (uint32, little-endian), then
+    ``compressed_size`` bytes of LZF (:mod:`.lzf`). The decompressed buffer holds the fields one
+    after the other (structure of arrays): field f is ``n · COUNT_f · SIZE_f`` bytes, the COUNT_f
+    values of a point next to each other.
+    """
+    if len(raw) < start + 8:
+        raise InputError(path, "binary_compressed data ends before its two sizes (truncated)")
+    compressed_size, uncompressed_size = struct.unpack_from("<II", raw, start)
+    itemsize = sum(np.dtype(t).itemsize * len(names) for t, names in field_columns)
+    if uncompressed_size != n * itemsize:
+        raise InputError(path, f"binary_compressed: {uncompressed_size} uncompressed bytes, but {n} points "
+                               f"of {itemsize} bytes need {n * itemsize}")
+    body = raw[start + 8: start + 8 + compressed_size]
+    if len(body) < compressed_size:
+        raise InputError(path, f"binary_compressed: {compressed_size} compressed bytes declared, the file "
+                               f"holds {len(body)} (truncated)")
+    if uncompressed_size > _LZF_MAX_RATIO * compressed_size:
+        raise InputError(path, f"binary_compressed: {compressed_size} compressed bytes cannot hold "
+                               f"{uncompressed_size} bytes (corrupt sizes)")
+    try:
+        buf = lzf_decompress(body, uncompressed_size)
+    except LzfError as exc:
+        raise InputError(path, f"binary_compressed: {exc}") from exc
+    get, offset = {}, 0
+    for t, names in field_columns:
+        values = np.frombuffer(buf, dtype=t, count=n * len(names), offset=offset).reshape(n, len(names))
+        offset += values.nbytes
+        for j, name in enumerate(names):
+            get[name] = values[:, j].astype(float)
+    return get
+
+
+def read_pcd_columns(path: str | os.PathLike[str]) -> tuple[dict[str, Array], tuple[int, int] | None]:
+    """Every column of a PCD file (``DATA ascii``, ``binary`` or ``binary_compressed``) as float64.
+
+    Returns ``({name: (POINTS,) values}, grid)``: a field with ``COUNT c > 1`` gives the columns
+    ``name_0 … name_{c-1}``; a repeated name (PCL's ``_`` padding) gets ``#k`` appended, k the
+    field's position. ``grid`` is ``(HEIGHT, WIDTH)`` when ``HEIGHT > 1`` and the cloud is the full
+    grid, else ``None``. Fields may be ``F`` of 2, 4 or 8 bytes, ``I`` or ``U`` of 1, 2, 4 or 8
+    (little-endian, as PCL writes them); 64-bit integers above 2⁵³ lose precision as float64.
+    """
+    path = Path(path)
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -191,18 +242,22 @@ def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
         raise InputError(path, f"PCD header: {sum(counts)} values per point is more than the file holds")
     cols: list[str] = []
     dtype_fields = []
+    field_columns: list[tuple[str, list[str]]] = []  # (numpy type, its column names) per field
     for k, (f, s, t, c) in enumerate(zip(fields, sizes, types, counts)):
         code = {"F": "f", "I": "i", "U": "u"}.get(t.upper())
         if code is None:
             raise InputError(path, f"unknown PCD field type {t!r}")
         if s not in ((2, 4, 8) if code == "f" else (1, 2, 4, 8)):
             raise InputError(path, f"PCD field {f!r}: no {t} type of {s} bytes")
+        names = []
         for j in range(c):
             name = f if c == 1 else f"{f}_{j}"
             if name in cols:  # PCL repeats "_" padding fields
                 name = f"{name}#{k}"
             cols.append(name)
+            names.append(name)
             dtype_fields.append((name, f"<{code}{s}"))
+        field_columns.append((f"<{code}{s}", names))
     if data_kind == "ascii":
         table = read_numeric_table(path, {len(cols)}, header=False, finite=False,
                                    text="\n" * len(lines) + raw[start:].decode("ascii", errors="replace"))
@@ -215,11 +270,17 @@ def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
             raise InputError(path, f"file too short for {n} points")
         data = np.frombuffer(raw, dtype=dtype, count=n, offset=start)
         get = {name: data[name].astype(float) for name in dtype.names}
+    elif data_kind == "binary_compressed":
+        get = _pcd_compressed_columns(path, raw, start, n, field_columns)
     else:
-        raise InputError(path, f"PCD DATA {data_kind!r} is not supported (use ascii or binary)")
-    xyz = np.column_stack([get["x"], get["y"], get["z"]])
-    grid = (height, width) if height > 1 and height * width == n else None
-    return xyz, grid, get.get("intensity")
+        raise InputError(path, f"PCD DATA {data_kind!r} is not supported "
+                               "(ascii, binary or binary_compressed)")
+    return get, (height, width) if height > 1 and height * width == n else None
+
+
+def _read_pcd(path: Path) -> tuple[Array, tuple[int, int] | None, Array | None]:
+    get, grid = read_pcd_columns(path)
+    return np.column_stack([get["x"], get["y"], get["z"]]), grid, get.get("intensity")
 
 
 def read_point_file(path: str | os.PathLike[str], min_range: float = 0.0,
