@@ -133,8 +133,11 @@ class RunMapSettings:
 
 @dataclass
 class RunDataSettings:
-    """``[data]`` of ``run``: which part of the dataset is processed."""
+    """``[data]`` of ``run``: how the dataset is read and which part of it is processed."""
 
+    format: str | None = None
+    """The dataset's loader (``points``, ``uos``, ``depth``, ``kitti`` or one registered with
+    ``register_loader``; ``--format``); none: detected from the folder's content."""
     max_scans: int | None = None
     """Process only the first N scans (none: all)."""
     perturb_odometry_seed: int | None = None

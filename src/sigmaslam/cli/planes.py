@@ -19,16 +19,11 @@ from ..errors import InputError, ParameterError
 from ..outputs import atomic_output_dir
 
 
-def open_scans(path: Path):
-    """A scan dataset: the datasets registry's ``open_dataset`` when there is one, else uos."""
-    from .. import datasets
+def open_scans(path: Path, format: str | None = None):
+    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one."""
+    from ..datasets import open_dataset
 
-    opener = getattr(datasets, "open_dataset", None)
-    if opener is not None:
-        return opener(path)
-    from ..datasets.uos import UosDataset
-
-    return UosDataset(path)
+    return open_dataset(path, format)
 
 
 def parse_params(pairs: tuple[str, ...]):
@@ -119,14 +114,17 @@ def draw_planes(scan, planes, path: Path, title: str) -> None:
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE",
               help="Override an extractor parameter (see docs/planes.md), e.g. --param min_area=2.")
 @click.option("--no-figure", is_flag=True, help="Write planes.json only.")
+@click.option("--format", "dataset_format", default=None, metavar="NAME",
+              help="Dataset format, a registered loader: points, uos, depth, kitti (docs/datasets.md); "
+                   "default: detected from the content.")
 def planes(source: Path, scan_index: int, out: Path, unorganized: bool, params: tuple[str, ...],
-           no_figure: bool) -> None:
+           no_figure: bool, dataset_format: str | None) -> None:
     """Extract the planes of one scan of SCAN_OR_DATASET (a scanNNN.3d file or a dataset folder)."""
     from ..features.extract import extract_planes
     from ..features.records import plane_to_record
 
     settings = parse_params(params)
-    dataset = open_scans(source)
+    dataset = open_scans(source, dataset_format)
     if not -len(dataset) <= scan_index < len(dataset):
         raise InputError(source, f"--scan {scan_index} is out of range: the dataset has {len(dataset)} scans")
     scan = dataset[scan_index]

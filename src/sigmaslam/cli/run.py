@@ -34,22 +34,18 @@ def _progress_bar():
     return bar, progress
 
 
-def open_scans(path: Path):
-    """Open a scan dataset: the datasets registry's ``open_dataset`` when there is one, else uos."""
-    from .. import datasets
+def open_scans(path: Path, format: str | None = None):
+    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one."""
+    from ..datasets import open_dataset
 
-    opener = getattr(datasets, "open_dataset", None)
-    if opener is not None:
-        return opener(path)
-    from ..datasets.uos import UosDataset
-
-    return UosDataset(path)
+    return open_dataset(path, format)
 
 
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
 RUN_FLAGS = {"filter_name": "filter.name", "filters": "filter.names", "mode": "filter.mode",
              "motion": "model.motion", "seed": "filter.seed", "max_scans": "data.max_scans",
-             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers"}
+             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers",
+             "dataset_format": "data.format"}
 
 
 def filter_list(text: str) -> list[str]:
@@ -79,6 +75,9 @@ def filter_list(text: str) -> list[str]:
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the stochastic rule.")
 @click.option("--max-scans", type=int, default=None, help="Process only the first N scans.")
+@click.option("--format", "dataset_format", default=None, metavar="NAME",
+              help="Dataset format, a registered loader: points, uos, depth, kitti (docs/datasets.md); "
+                   "default: detected from the folder's content.")
 @click.option("--n-max", type=int, default=10, show_default=True, help="RSPKF iterations N_max.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--workers", type=click.IntRange(min=0), default=None,
@@ -87,8 +86,9 @@ def filter_list(text: str) -> list[str]:
 @config_options
 @click.pass_context
 def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str | None, mode: str,
-        motion: str, out: Path | None, seed: int, max_scans: int | None, n_max: int, no_figures: bool,
-        workers: int | None, config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
+        motion: str, out: Path | None, seed: int, max_scans: int | None, dataset_format: str | None,
+        n_max: int, no_figures: bool, workers: int | None, config_file: Path | None,
+        params: tuple[str, ...], dump_config: bool) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
@@ -100,7 +100,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,
-              "no_figures": not no_figures, "workers": workers}
+              "no_figures": not no_figures, "workers": workers, "dataset_format": dataset_format}
     config = resolve(RunConfig, config_file, params, given(ctx, RUN_FLAGS, values))
     if dump_config:
         click.echo(dump_text(config, "run"), nl=False)
@@ -109,7 +109,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
-    scans = open_scans(dataset)
+    scans = open_scans(dataset, config.data.format)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
 

@@ -65,7 +65,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     for loader in reversed(list(_LOADERS.values())):
         if loader.detect is not None and loader.detect(p):
             return loader.name
-    raise InputError(p, f"cannot tell the dataset format; name one of: {', '.join(_LOADERS)}")
+    raise InputError(p, f"cannot tell the dataset format; name one with --format (data.format): "
+                        f"{', '.join(_LOADERS)}")
 
 
 def open_dataset(path: str | os.PathLike[str], format: str | None = None, **options: Any) -> Any:
