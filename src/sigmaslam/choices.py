@@ -15,3 +15,5 @@ ASSOCIATIONS = ("known", "nn", "jcbb")
 MOTIONS = ("se3", "euler")
 #: the M-estimation losses of a robust measurement update (``filter.RobustLoss``)
 ROBUST_KINDS = ("huber", "student_t")
+#: the alignment of an estimated trajectory to the truth before its APE: none, rigid, with scale
+ALIGNMENTS = ("none", "se3", "sim3")

@@ -12,7 +12,7 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from .errors import SigmaslamError
@@ -147,6 +147,21 @@ def software_versions() -> dict:
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder renamed over it, so
     ``path`` holds either its old content or the whole new text, never a part. Refuses a folder."""
+    return atomic_write_bytes(path, [text.encode("utf-8")])
+
+
+def file_mode() -> int:
+    """The permission bits of a new file under the process's umask (0o666 without the umask's bits):
+    what ``open`` would give, for files made by ``tempfile.mkstemp`` (always 0o600) and renamed."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], chunks: Iterable[bytes]) -> Path:
+    """Write the byte ``chunks`` one after the other to ``path`` through a temporary file in the
+    same folder renamed over it (as :func:`atomic_write_text`); a chunk may be any buffer (bytes,
+    a contiguous numpy array). Refuses a folder."""
     path = Path(path)
     if path.is_dir():
         raise SigmaslamError(f"{path}: is a folder; give a file name")
@@ -155,8 +170,10 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
         raise SigmaslamError(f"{path}: the folder {parent} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            for chunk in chunks:
+                fh.write(chunk)
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ..choices import ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
+from ..choices import ALIGNMENTS, ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
 from ..pipeline.planar import NoiseSettings, SlamSettings
@@ -60,7 +60,31 @@ class OutputSettings:
     """Write the PNG figures (``--no-figures`` turns them off)."""
 
 
+@dataclass
+class EvaluationSettings:
+    """``[evaluation]``: how the estimate is compared with the truth in ``metrics.json``."""
+
+    align: Literal[ALIGNMENTS] = "none"  # type: ignore[valid-type]
+    """Alignment of the estimate to the truth before the APE: ``none`` (the estimate is in the
+    truth's frame), ``se3`` (rigid Umeyama fit of the positions), ``sim3`` (with scale)."""
+
+
 # --------------------------------------------------------------------------- run
+
+
+@dataclass
+class RunOutputSettings(OutputSettings):
+    """``[outputs]`` of ``run``."""
+
+    registered_scans: bool = False
+    """Also write ``registered_scans.ply``: the scans moved by the estimated poses, voxel-averaged
+    (the scans are read a second time)."""
+    voxel_size: float = 0.1
+    """Edge of the voxels of ``registered_scans.ply`` (m)."""
+
+    def __post_init__(self) -> None:
+        if not self.voxel_size > 0:
+            raise ParameterError(f"voxel_size must be > 0, got {self.voxel_size}")
 
 
 @dataclass
@@ -171,7 +195,8 @@ class RunConfig:
     extraction: ExtractionSettings = field(default_factory=ExtractionSettings)
     data: RunDataSettings = field(default_factory=RunDataSettings)
     execution: RunExecutionSettings = field(default_factory=RunExecutionSettings)
-    outputs: OutputSettings = field(default_factory=OutputSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+    outputs: RunOutputSettings = field(default_factory=RunOutputSettings)
 
     def slam_settings(self) -> SlamSettings:
         """The :class:`~sigmaslam.pipeline.planar.SlamSettings` of the run (its ``filter`` is
@@ -273,6 +298,7 @@ class Slam2DConfig:
     model: Slam2DModelSettings = field(default_factory=Slam2DModelSettings)
     noise: Slam2DNoiseSettings = field(default_factory=Slam2DNoiseSettings)
     association: Slam2DAssociationSettings = field(default_factory=Slam2DAssociationSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
     outputs: OutputSettings = field(default_factory=OutputSettings)
 
     def settings(self) -> Slam2DSettings:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
 
-from ..choices import MODES, MOTIONS
+from ..choices import ALIGNMENTS, MODES, MOTIONS
 from .config_options import config_options, dump_text, given, resolve
 
 FILTER_CHOICES = ["rspkf", "ukf", "ckf", "ekf"]
@@ -49,7 +50,9 @@ def open_scans(path: Path):
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
 RUN_FLAGS = {"filter_name": "filter.name", "filters": "filter.names", "mode": "filter.mode",
              "motion": "model.motion", "seed": "filter.seed", "max_scans": "data.max_scans",
-             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers"}
+             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers",
+             "align": "evaluation.align", "registered_scans": "outputs.registered_scans",
+             "voxel_size": "outputs.voxel_size"}
 
 
 def filter_list(text: str) -> list[str]:
@@ -84,11 +87,23 @@ def filter_list(text: str) -> list[str]:
 @click.option("--workers", type=click.IntRange(min=0), default=None,
               help="Processes reading and extracting the next scans while the filter runs "
                    "(0: all in one process; default: one per CPU). Same results either way.")
+@click.option("--align", type=click.Choice(ALIGNMENTS), default="none", show_default=True,
+              help="Alignment of the estimate to the truth before the APE in metrics.json.")
+@click.option("--registered-scans", is_flag=True,
+              help="Also write registered_scans.ply: the scans moved by the estimated poses, voxel-averaged.")
+@click.option("--voxel-size", type=float, default=0.1, show_default=True,
+              help="Voxel edge (m) of registered_scans.ply and of the scans logged to rerun.")
+@click.option("--rerun", "rerun_spawn", is_flag=True,
+              help="Show the run live in the rerun viewer (needs the 'rerun' extra).")
+@click.option("--rerun-save", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="FILE.rrd", help="Write a rerun recording of the run to FILE.rrd.")
 @config_options
 @click.pass_context
 def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str | None, mode: str,
         motion: str, out: Path | None, seed: int, max_scans: int | None, n_max: int, no_figures: bool,
-        workers: int | None, config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
+        workers: int | None, align: str, registered_scans: bool, voxel_size: float, rerun_spawn: bool,
+        rerun_save: Path | None, config_file: Path | None, params: tuple[str, ...],
+        dump_config: bool) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
@@ -96,11 +111,13 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     resolved configuration (config.toml) to OUT. Settings: defaults < --config < --param < flags.
     """
     from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+    from ..pipeline.ply import RegisteredScans
     from .configs import RunConfig
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,
-              "no_figures": not no_figures, "workers": workers}
+              "no_figures": not no_figures, "workers": workers, "align": align,
+              "registered_scans": registered_scans, "voxel_size": voxel_size}
     config = resolve(RunConfig, config_file, params, given(ctx, RUN_FLAGS, values))
     if dump_config:
         click.echo(dump_text(config, "run"), nl=False)
@@ -120,22 +137,31 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     toml = dump_text(config, "run")
     bar, progress = _progress_bar()
     description = str(dataset)
+    outputs, align = config.outputs, config.evaluation.align
+    registered = RegisteredScans(scans, outputs.voxel_size) if outputs.registered_scans else None
+    viewer = contextlib.nullcontext(None)
+    if rerun_spawn or rerun_save is not None:
+        from ..pipeline.rerun_log import RerunLogger
+        from ..pipeline.run import dataset_ground_truth
+
+        viewer = RerunLogger(scans, spawn=rerun_spawn, save=rerun_save, voxel_size=outputs.voxel_size,
+                             ground_truth=dataset_ground_truth(scans))
     if config.filter.names:
-        with bar:
+        with bar, viewer as observer:
             results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
                                   max_scans=max_scans, progress=progress, description=description,
-                                  workers=workers)
-        write_comparison(results, out, figures=figures, config_toml=toml)
+                                  workers=workers, align=align, observer=observer)
+        write_comparison(results, out, figures=figures, config_toml=toml, registered=registered)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
             click.echo(constraints_line(r))
             click.echo(consistency_line(r))
     else:
-        with bar:
+        with bar, viewer as observer:
             result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
                                      max_scans=max_scans, progress=progress, description=description,
-                                     workers=workers)
-        write_run(result, out, figures=figures, config_toml=toml)
+                                     workers=workers, align=align, observer=observer)
+        write_run(result, out, figures=figures, config_toml=toml, registered=registered)
         if result.metrics:
             m = result.metrics
             click.echo(f"{result.filter}: position error mean {m['position_error']['mean']:.3f} m, "

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..choices import ALIGNMENTS
 from ..errors import ParameterError
 from .config_options import config_options, dump_text, given, resolve
 
@@ -13,7 +14,7 @@ from .config_options import config_options, dump_text, given, resolve
 SLAM2D_FLAGS = {"filter_": "filter.name", "association": "association.kind", "mode": "filter.mode",
                 "control_noise": "noise.control", "observation_noise": "noise.observation",
                 "initial_noise": "noise.initial", "wheelbase": "model.wheelbase", "max_dt": "model.max_dt",
-                "seed": "filter.seed", "no_figures": "outputs.figures"}
+                "seed": "filter.seed", "no_figures": "outputs.figures", "align": "evaluation.align"}
 
 
 def _floats(text: str | None, name: str) -> tuple[float, ...] | None:
@@ -43,13 +44,15 @@ def _floats(text: str | None, name: str) -> tuple[float, ...] | None:
               help="result folder  [default: results/<log name>-<filter>]")
 @click.option("--no-figures", is_flag=True, help="skip the PNG figures")
 @click.option("--robot", type=int, default=None, help="robot number (1-5) when LOG is an MRCLAM folder")
+@click.option("--align", type=click.Choice(ALIGNMENTS), default=None,
+              help="alignment of the estimate to the truth before the APE: none, se3, sim3  [none]")
 @config_options
 @click.pass_context
 def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, association: str | None,
            mode: str | None, control_noise: str | None, observation_noise: str | None,
            initial_noise: str | None, wheelbase: float | None, max_dt: float | None, seed: int | None,
-           out: Path | None, no_figures: bool, robot: int | None, config_file: Path | None,
-           params: tuple[str, ...], dump_config: bool) -> None:
+           out: Path | None, no_figures: bool, robot: int | None, align: str | None,
+           config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
     """Run SLAM on the 2D log LOG and write trajectory, map, metrics, figures and config.toml.
 
     Settings: defaults < --config (TOML, docs/configuration.md; the older flat layout of keys such
@@ -73,6 +76,7 @@ def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, associatio
         "observation_noise": _floats(observation_noise, "observation-noise"),
         "initial_noise": _floats(initial_noise, "initial-noise"),
         "wheelbase": wheelbase, "max_dt": max_dt, "seed": seed, "no_figures": not no_figures,
+        "align": align,
     }
     config = resolve(Slam2DConfig, config_file, params, given(ctx, SLAM2D_FLAGS, values),
                      upgrade=slam2d_layout, fmt="toml")
@@ -91,7 +95,7 @@ def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, associatio
         task = bar.add_task(f"slam2d {settings.filter}", total=None)
         result = run_slam2d(data, settings, progress=lambda done, total: bar.update(task, completed=done,
                                                                                       total=total))
-    metrics = evaluate_slam2d(data, result)
+    metrics = evaluate_slam2d(data, result, config.evaluation.align)
     folder = write_slam2d_outputs(out, data, result, metrics, figures=config.outputs.figures,
                                   config_toml=dump_text(config, "slam2d"))
     n_lm = len(result.landmark_ids)

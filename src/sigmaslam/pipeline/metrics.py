@@ -2,7 +2,8 @@
 
 Per scan k: position error norm ``‖p̂_k − p_k‖`` and rotation error norm ``∠(R̂_kᵀR_k)`` (paper
 Figs 6-7), for the filter and for the odometry-only baseline (the ``.pose`` estimates); their mean,
-max and RMSE; APE (no alignment: the estimate is in the dataset's frame) and RPE over one scan;
+max and RMSE; APE, by default without alignment (the estimate is in the dataset's frame), or after
+an SE(3) / Sim(3) Umeyama fit (``align``, recorded under ``alignment``), and RPE over one scan;
 the NEES of the 6-DoF vehicle state ``[p, α, β, γ]`` (angles wrapped) against χ²(6); the per-scan
 odometry error ``u_odometry − u_true`` (Fig. 3); per-scan timings.
 """
@@ -12,7 +13,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ..choices import ALIGNMENTS
+from ..errors import ParameterError
 from ..eval.metrics import (
+    PoseError,
     absolute_pose_error,
     error_statistics,
     nees,
@@ -44,8 +48,35 @@ def _stats(e: Array) -> dict:
     return error_statistics(e).to_dict()
 
 
-def planar_metrics(result) -> dict:
-    """``metrics.json`` of a :class:`~sigmaslam.pipeline.run.RunResult` that has ground truth."""
+def alignment_record(method: str, ape: PoseError, odometry_ape: PoseError | None = None) -> dict:
+    """The ``alignment`` entry of ``metrics.json``: the method (``none``, ``se3``, ``sim3``) and the
+    fitted transform p ↦ s R p + t applied to the estimate (and to the odometry) before the APE."""
+    def fit(e: PoseError) -> dict:
+        return {"rotation": e.alignment[:3, :3].tolist(), "translation": e.alignment[:3, 3].tolist(),
+                "scale": float(e.scale)}
+
+    out = {"method": method, "applies_to": "ape", "estimate": fit(ape)}
+    if odometry_ape is not None:
+        out["odometry"] = fit(odometry_ape)
+    return out
+
+
+def alignment_argument(align: str | None) -> str | None:
+    """``align`` as :func:`~sigmaslam.eval.metrics.absolute_pose_error` takes it (``"none"`` → None)."""
+    if align is None or align == "none":
+        return None
+    if align not in ALIGNMENTS:
+        raise ParameterError(f"unknown alignment {align!r}: choose from {', '.join(ALIGNMENTS)}")
+    return align
+
+
+def planar_metrics(result, align: str | None = None) -> dict:
+    """``metrics.json`` of a :class:`~sigmaslam.pipeline.run.RunResult` that has ground truth.
+
+    ``align`` (``none``, ``se3``, ``sim3``) is the alignment of the APE (estimate and odometry each
+    fitted to the truth); the per-scan error norms (the paper's Figs 6-7) stay in the dataset frame.
+    """
+    how = alignment_argument(align)
     truth = result.ground_truth
     ep, er = error_norms(result.poses, truth)
     op, orot = error_norms(result.odometry, truth)
@@ -62,8 +93,9 @@ def planar_metrics(result) -> dict:
                            "max_deg": float(np.degrees(np.max(er)))},
         "odometry_position_error": {**_stats(op), "per_scan": op.tolist()},
         "odometry_rotation_error": {**_stats(orot), "per_scan": orot.tolist()},
-        "ape": absolute_pose_error(result.poses, truth).to_dict(),
-        "odometry_ape": absolute_pose_error(result.odometry, truth).to_dict(),
+        "ape": (ape := absolute_pose_error(result.poses, truth, align=how)).to_dict(),
+        "odometry_ape": (odo_ape := absolute_pose_error(result.odometry, truth, align=how)).to_dict(),
+        "alignment": alignment_record(how or "none", ape, odo_ape),
         "nees": {**nees_summary(eps, dof=6).to_dict(), "per_scan": eps.tolist()},
         "timings_ms": {k: {"mean": float(np.nanmean(v) * 1e3), "max": float(np.nanmax(v) * 1e3),
                            "per_scan": (v * 1e3).tolist()}

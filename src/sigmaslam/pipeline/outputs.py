@@ -3,8 +3,12 @@
 One run (``write_run``)::
 
     DIR/trajectory.tum, trajectory.kitti     estimated poses (evo reads both)
-    DIR/odometry.tum, groundtruth.tum        the odometry-only baseline and the truth (if any)
+    DIR/odometry.tum                         the odometry-only baseline
+    DIR/groundtruth.tum, groundtruth.kitti   the truth (if any)
     DIR/map.json                             planes [n, d], 4×4 covariances, hulls, centroids, scatter
+    DIR/map.ply                              the hulls as polygons coloured by id, with id, n, d
+    DIR/registered_scans.ply                 on request: the scans moved by the estimated poses,
+                                             voxel-averaged (:mod:`sigmaslam.pipeline.ply`)
     DIR/states.npz                           scans, x_vehicle (T, 6), P_vehicle (T, 6, 6)
     DIR/metrics.json                         errors per scan and summaries (only with ground truth)
     DIR/associations.jsonl                   one JSON line per measured plane and scan
@@ -31,6 +35,7 @@ from ..eval.plots import save_figure
 from ..outputs import atomic_output_dir, software_versions
 from .constraints import constraint_summary
 from .figures import figure_errors, figure_map, figure_odometry_error, landmark_polygons
+from .ply import RegisteredScans, registered_cloud, write_cloud_ply, write_map_ply
 
 #: the paper's §4.2 figures on the real Hannover data (read off its text)
 PAPER_NUMBERS = {
@@ -97,14 +102,22 @@ def summary(result) -> dict:
     return row
 
 
-def write_run_files(result, folder: Path, figures: bool = True) -> None:
-    """Write one run's files into an existing ``folder`` (see the module docstring)."""
+def write_run_files(result, folder: Path, figures: bool = True,
+                    registered: RegisteredScans | None = None) -> None:
+    """Write one run's files into an existing ``folder`` (see the module docstring); with
+    ``registered``, its scans are read again for ``registered_scans.ply``."""
     write_tum(folder / "trajectory.tum", result.poses, result.timestamps)
     write_kitti(folder / "trajectory.kitti", result.poses)
     write_tum(folder / "odometry.tum", result.odometry, result.timestamps)
     if result.ground_truth is not None:
         write_tum(folder / "groundtruth.tum", result.ground_truth, result.timestamps)
+        write_kitti(folder / "groundtruth.kitti", result.ground_truth)
     _json(folder / "map.json", map_json(result))
+    write_map_ply(folder / "map.ply", result.landmarks, result.plane_map)
+    if registered is not None:
+        points, counts = registered_cloud(registered.dataset, result.poses, result.scans,
+                                          registered.voxel_size)
+        write_cloud_ply(folder / "registered_scans.ply", points, counts, registered.voxel_size)
     ranks = {}
     if result.constraints and len(result.constraints) == len(result.scans):
         ranks = {"translation_rank": np.array([c.translation_rank for c in result.constraints]),
@@ -143,11 +156,11 @@ def write_config(folder: Path, config_toml: str | None) -> None:
 
 
 def write_run(result, out_dir: str | os.PathLike[str], figures: bool = True,
-              config_toml: str | None = None) -> Path:
-    """Write one run folder atomically (with ``config.toml`` when ``config_toml`` is given);
-    returns its path."""
+              config_toml: str | None = None, registered: RegisteredScans | None = None) -> Path:
+    """Write one run folder atomically (with ``config.toml`` when ``config_toml`` is given, and
+    ``registered_scans.ply`` with ``registered``); returns its path."""
     with atomic_output_dir(out_dir) as tmp:
-        write_run_files(result, tmp, figures)
+        write_run_files(result, tmp, figures, registered)
         write_config(tmp, config_toml)
     return Path(out_dir)
 
@@ -183,15 +196,16 @@ def comparison_markdown(rows: list[dict]) -> str:
 
 
 def write_comparison(results: list, out_dir: str | os.PathLike[str], figures: bool = True,
-                     config_toml: str | None = None) -> Path:
+                     config_toml: str | None = None, registered: RegisteredScans | None = None) -> Path:
     """Write ``DIR/<filter>/`` run folders, ``comparison.json``, ``comparison.md``, joint figures
-    and ``DIR/config.toml`` when ``config_toml`` is given."""
+    and ``DIR/config.toml`` when ``config_toml`` is given (``registered``: each filter's
+    ``registered_scans.ply``)."""
     with atomic_output_dir(out_dir) as tmp:
         write_config(tmp, config_toml)
         for r in results:
             sub = tmp / r.filter
             sub.mkdir()
-            write_run_files(r, sub, figures)
+            write_run_files(r, sub, figures, registered)
         rows = [summary(r) for r in results]
         _json(tmp / "comparison.json", {"dataset": results[0].dataset if results else "",
                                         "rows": rows, "paper": PAPER_NUMBERS})

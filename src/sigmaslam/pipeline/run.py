@@ -30,18 +30,22 @@ from ..geometry import state_to_pose
 from ..slam.plane_map import PlaneMap
 from ..slam.planes import odometry_increment
 from .metrics import planar_metrics
-from .planar import PlanarSlam, SlamSettings
+from .planar import PlanarSlam, SlamSettings, StepRecord
 from .scans import ScanPlanes, scan_planes
 from .stream import default_workers, parallel_planes
 
-__all__ = ["DecisionLog", "Progress", "RunResult", "ScanPlanes", "dataset_ground_truth", "default_extractor",
-           "extract_all", "extract_sequence", "resolve_workers", "run_filters", "run_planar_slam",
-           "scan_planes"]
+__all__ = ["DecisionLog", "Observer", "Progress", "RunResult", "ScanPlanes", "dataset_ground_truth",
+           "default_extractor", "extract_all", "extract_sequence", "resolve_workers", "run_filters",
+           "run_planar_slam", "scan_planes"]
 
 Array = NDArray[np.float64]
 #: ``progress(stage, done, total)`` called after every scan (stage: "extract" or the filter name;
 #: total may be None)
 Progress = Callable[[str, int, int | None], None]
+#: ``observer(item, record, slam)`` called after every scan's step with the scan's planes, its
+#: :class:`~sigmaslam.pipeline.planar.StepRecord` and the filter (to read, never to change): a
+#: viewer or logger around the run (:mod:`sigmaslam.pipeline.rerun_log`)
+Observer = Callable[[ScanPlanes, StepRecord, PlanarSlam], None]
 
 
 class DecisionLog:
@@ -199,6 +203,8 @@ def run_planar_slam(
     progress: Progress | None = None,
     description: str = "",
     workers: int | None = None,
+    align: str | None = None,
+    observer: Observer | None = None,
 ) -> RunResult:
     """Planar SLAM with rule ``filter_name`` over ``dataset`` (scans, or a list of :class:`ScanPlanes`).
 
@@ -206,7 +212,8 @@ def run_planar_slam(
     ``ground_truth`` defaults to the dataset's own (``dataset.ground_truth``) when it has one; with
     truth the result's ``metrics`` are filled in. ``workers`` processes read and extract the next
     scans while this one filters (0: all in-process; None: one per CPU for a scan dataset, see
-    :func:`resolve_workers`); the result is the same either way.
+    :func:`resolve_workers`); the result is the same either way. ``align``: the APE alignment of the
+    metrics (:func:`~sigmaslam.pipeline.metrics.planar_metrics`); ``observer`` sees every step.
     """
     settings = replace(settings or SlamSettings(), filter=filter_name)
     if ground_truth is None:
@@ -219,7 +226,8 @@ def run_planar_slam(
         total = _length(dataset, max_scans)
     stream = iter(sequence)
     try:
-        return _run(stream, settings, ground_truth, progress, description, filter_name, total)
+        return _run(stream, settings, ground_truth, progress, description, filter_name, total, align,
+                    observer)
     finally:  # a generator's close stops its worker processes on every exit (errors, Ctrl-C)
         close = getattr(stream, "close", None)
         if close is not None:
@@ -227,7 +235,8 @@ def run_planar_slam(
 
 
 def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: Array | None,
-         progress: Progress | None, description: str, filter_name: str, total: int | None) -> RunResult:
+         progress: Progress | None, description: str, filter_name: str, total: int | None,
+         align: str | None = None, observer: Observer | None = None) -> RunResult:
     wall0 = time.perf_counter()
     slam: PlanarSlam | None = None
     prev_pose = None
@@ -249,6 +258,8 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
         rec.decisions = []  # spooled to disk: a long run's memory must not grow with its log
         records.append(rec)
         rows.append((item.index, item.timestamp, item.odometry_pose))
+        if observer is not None:
+            observer(item, rec, slam)
         if progress is not None:
             progress(filter_name, k + 1, total)
     wall = time.perf_counter() - wall0
@@ -287,7 +298,7 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
     result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
     result.timings["n_matches"] = np.array([r.n_matches for r in records], dtype=float)
     if truth is not None:
-        result.metrics = planar_metrics(result)
+        result.metrics = planar_metrics(result, align)
     return result
 
 
@@ -324,12 +335,14 @@ def run_filters(
     progress: Progress | None = None,
     description: str = "",
     workers: int | None = None,
+    align: str | None = None,
+    observer: Observer | None = None,
 ) -> list[RunResult]:
     """Run several filters on the same planes: extraction once, then one run per filter.
 
     Each result's ``wall_seconds`` includes the shared extraction time, so ``scans_per_second`` is
     end to end for every filter. ``workers``: processes for the extraction (see
-    :func:`extract_sequence`).
+    :func:`extract_sequence`); ``align`` and ``observer`` as in :func:`run_planar_slam`.
     """
     if ground_truth is None:
         ground_truth = dataset_ground_truth(dataset)
@@ -339,7 +352,7 @@ def run_filters(
     results = []
     for name in filters:
         r = run_planar_slam(sequence, name, settings=settings, ground_truth=ground_truth,
-                            progress=progress, description=description)
+                            progress=progress, description=description, align=align, observer=observer)
         r.wall_seconds += t_extract
         results.append(r)
     return results

@@ -6,16 +6,19 @@ import numpy as np
 
 from ..datasets.log2d import Log2D
 from ..eval import metrics as M
+from .metrics import alignment_argument, alignment_record
 from .slam2d import Slam2DResult
 
 __all__ = ["evaluate_slam2d"]
 
 
-def evaluate_slam2d(log: Log2D, result: Slam2DResult) -> dict | None:
+def evaluate_slam2d(log: Log2D, result: Slam2DResult, align: str | None = None) -> dict | None:
     """Metrics against the log's TRUTH (and LANDMARK) records; ``None`` without truth.
 
     Position error e_p(k) = ‖p̂_k − p_k‖ and heading error |wrap(φ̂_k − φ_k)| at every TRUTH time;
-    ATE = APE translation RMSE without alignment (the filter starts in the truth's frame); the
+    ATE = APE translation RMSE, by default without alignment (the filter starts in the truth's
+    frame), or after the ``align`` fit (``se3``, ``sim3``: Umeyama on the positions with z = 0, as
+    evo does on the TUM files; recorded under ``alignment``); the
     final position error; the vehicle-pose NEES (3 dof, heading wrapped) with its 95% χ² band; and
     the map error ‖x̂_m − x_m‖ per landmark (matched by id with known association, else each
     estimate to its nearest true landmark).
@@ -26,7 +29,8 @@ def evaluate_slam2d(log: Log2D, result: Slam2DResult) -> dict | None:
     est, cov, truth = result.poses[idx], result.covariances[idx], log.truth_pose
     e_pos = M.position_error_norm(est[:, :2], truth[:, :2])
     e_head = M.heading_error(est[:, 2], truth[:, 2])
-    ape = M.absolute_pose_error(M.planar_pose(est), M.planar_pose(truth))
+    how = alignment_argument(align)
+    ape = M.absolute_pose_error(M.planar_pose(est), M.planar_pose(truth), align=how)
     nees_values = M.nees(est, truth, cov, angle_indices=(2,), singular="nan")
     nees = M.nees_summary(nees_values, dof=3)
     out: dict = {
@@ -36,6 +40,7 @@ def evaluate_slam2d(log: Log2D, result: Slam2DResult) -> dict | None:
         "position_error": M.error_statistics(e_pos).to_dict(),
         "heading_error": M.error_statistics(e_head).to_dict(),
         "ape": ape.to_dict(),
+        "alignment": alignment_record(how or "none", ape),
         "nees": nees.to_dict(),
         "per_step": {"t": log.truth_t.tolist(), "position_error": e_pos.tolist(),
                      "heading_error": e_head.tolist(), "nees": nees_values.tolist()},

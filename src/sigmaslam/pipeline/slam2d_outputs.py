@@ -30,13 +30,16 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
                          metrics: dict | None, figures: bool = True, config_toml: str | None = None) -> Path:
     """Write the result folder atomically and return its path.
 
-    Contents: ``trajectory.tum`` (z = 0), ``map.json``, ``associations.json``, ``settings.json``,
+    Contents: ``trajectory.tum`` (z = 0), ``groundtruth.tum`` (the log's TRUTH records, z = 0)
+    when it has truth, ``map.json``, ``associations.json``, ``settings.json``,
     ``health.json`` (covariance repairs and the NIS divergence check), ``metrics.json`` when the log
     has truth, ``figures/*.png``, and ``config.toml`` (the resolved configuration) when
     ``config_toml`` is given.
     """
     with atomic_output_dir(out) as tmp:
         write_tum_planar(tmp / "trajectory.tum", result.times, result.poses)
+        if log.has_truth:
+            write_tum_planar(tmp / "groundtruth.tum", log.truth_t, log.truth_pose)
         landmarks = [{"id": lid, "x": float(p[0]), "y": float(p[1]), "covariance": c.tolist()}
                      for lid, p, c in zip(result.landmark_ids, result.landmarks, result.landmark_covariances)]
         final = {"x": result.poses[-1].tolist(), "covariance": result.covariances[-1].tolist()}
