@@ -335,3 +335,12 @@ def test_cli_run_writes_registered_scans_aligned_metrics_and_a_recording(tmp_pat
     assert {"world/ekf/vehicle/scan", "world/ekf/planes", "world/truth"} <= rrd_entities(rrd)
     assert main(["run", str(campus), "--out", str(out), "--rerun-save", str(tmp_path / "no" / "x.rrd")]) == 2
     assert (out / "metrics.json").is_file()  # the earlier result is kept
+
+
+def test_an_empty_map_is_a_mesh_with_no_faces(tmp_path):
+    plyfile = pytest.importorskip("plyfile")
+    from sigmaslam.slam.plane_map import PlaneMap
+
+    ply = plyfile.PlyData.read(str(write_map_ply(tmp_path / "map.ply", {}, PlaneMap())))
+    assert ply["vertex"].count == 0 and ply["face"].count == 0
+    assert [p.name for p in ply["face"].properties][:2] == ["vertex_indices", "id"]

@@ -54,15 +54,16 @@ def _packed(cols: Mapping[str, np.ndarray], n: int) -> np.ndarray:
     return rows
 
 
-def ply_header(n_vertices: int, vertex_props: Mapping[str, np.dtype], n_faces: int = 0,
+def ply_header(n_vertices: int, vertex_props: Mapping[str, np.dtype], n_faces: int | None = None,
                face_props: Mapping[str, np.dtype] | None = None, comments: Sequence[str] = ()) -> str:
     """The header of a binary little-endian PLY file: ``element vertex`` with ``vertex_props`` and,
-    when there are faces, ``element face`` with ``vertex_indices`` then ``face_props``."""
+    unless ``n_faces`` is None (a point cloud), ``element face`` with ``vertex_indices`` then
+    ``face_props``."""
     lines = ["ply", "format binary_little_endian 1.0"]
     lines += [f"comment {c}".rstrip() for text in comments for c in text.splitlines()]
     lines.append(f"element vertex {n_vertices}")
     lines += [f"property {PLY_TYPES[np.dtype(t)]} {k}" for k, t in vertex_props.items()]
-    if n_faces or face_props:
+    if n_faces is not None:
         lines.append(f"element face {n_faces}")
         lines.append("property list uchar int vertex_indices")
         lines += [f"property {PLY_TYPES[np.dtype(t)]} {k}" for k, t in (face_props or {}).items()]
@@ -95,8 +96,8 @@ def write_ply_mesh(
         raise ValueError("a face needs 3 to 255 vertices")
     if polys and (min(p.min() for p in polys) < 0 or max(p.max() for p in polys) >= n_v):
         raise ValueError(f"a face refers to a vertex outside 0..{n_v - 1}")
-    header = ply_header(n_v, {k: v.dtype for k, v in vcols.items()}, len(polys),
-                        {k: v.dtype for k, v in fcols.items()} if (faces is not None) else None, comments)
+    header = ply_header(n_v, {k: v.dtype for k, v in vcols.items()}, None if faces is None else len(polys),
+                        {k: v.dtype for k, v in fcols.items()}, comments)
     chunks: list = [header.encode("ascii"), _packed(vcols, n_v).tobytes()]
     for m in np.unique(sizes):  # faces of one size share a row layout: one packed block each
         sel = np.flatnonzero(sizes == m)
