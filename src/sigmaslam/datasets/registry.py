@@ -5,8 +5,9 @@ indexing and iteration yielding :class:`~.scan.Scan`, ideally a :class:`~.base.S
 an optional ``detect(path) -> bool`` used by :func:`open_dataset` when no format is named. Loaders
 registered later are tried first, so a user's loader can claim paths a built-in would take.
 Built-ins: ``uos`` (3DTK scan folders, the Hannover layout), ``points`` (folders of
-``.npy``/``.ply``/``.pcd``/``.xyz`` files plus a poses file) and ``depth`` (folders of 16-bit depth
-images: the TUM RGB-D and slambook layouts, :mod:`.depth`).
+``.npy``/``.ply``/``.pcd``/``.xyz`` files plus a poses file), ``depth`` (folders of 16-bit depth
+images: the TUM RGB-D and slambook layouts, :mod:`.depth`) and ``rosbag`` (ROS 1/ROS 2 bags and MCAP
+files, :mod:`.rosbag`, with the optional extra ``ros``).
 
 Example::
 
@@ -27,6 +28,7 @@ from ..errors import InputError, ParameterError
 from .depth import DepthFolderDataset, detect_layout
 from .pointfiles import POINT_SUFFIXES
 from .pointfolder import PointFolderDataset
+from .rosbag import RosbagDataset, is_rosbag
 from .uos import UosDataset, find_scans
 
 
@@ -95,3 +97,6 @@ register_loader("uos", UosDataset, _is_uos,
                 "3DTK uos folder: scanNNN.3d (cm, left-handed) + scanNNN.pose, groundtruth.txt")
 register_loader("depth", DepthFolderDataset, lambda p: detect_layout(p) is not None,
                 "16-bit depth images: TUM RGB-D (depth.txt, groundtruth.txt) or slambook (pose.txt, depth/)")
+register_loader("rosbag", RosbagDataset, is_rosbag,
+                "ROS 1 .bag, ROS 2 bag folder or .mcap/.db3 file: sensor_msgs/PointCloud2 + Odometry or /tf "
+                "(extra 'ros')")
