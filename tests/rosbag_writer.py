@@ -117,8 +117,8 @@ def tf_message(types, items, ros1: bool):
     out = []
     for stamp, parent, child, T in items:
         p = np.asarray(T)[:3, 3]
-        tr = g["geometry_msgs/msg/Transform"](translation=g["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
-                                              rotation=_quat(types, T))
+        translation = g["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2])
+        tr = g["geometry_msgs/msg/Transform"](translation=translation, rotation=_quat(types, T))
         out.append(g["geometry_msgs/msg/TransformStamped"](header=_header(types, stamp, parent, ros1),
                                                            child_frame_id=child, transform=tr))
     return g["tf2_msgs/msg/TFMessage"](transforms=out)
@@ -146,16 +146,18 @@ def write_bag(path: Path, content: BagContent, kind: str = "sqlite3") -> Path:
     pc2, odo, tfm = "sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage"
     for topic, clouds in {content.points_topic: content.clouds, **content.extra_clouds}.items():
         for c in clouds:
-            messages.append((c.stamp if c.log_time is None else c.log_time, topic, pc2, cloud_message(types, c, ros1)))
+            log_time = c.stamp if c.log_time is None else c.log_time
+            messages.append((log_time, topic, pc2, cloud_message(types, c, ros1)))
     for topic, odometry in {content.odom_topic: content.odometry, **content.extra_odometry}.items():
         for stamp, T in odometry:
-            messages.append((stamp + 1000, topic, odo, odometry_message(types, stamp, T, content.odom_frames, ros1)))
+            msg = odometry_message(types, stamp, T, content.odom_frames, ros1)
+            messages.append((stamp + 1000, topic, odo, msg))
     for stamp, parent, child, T in content.tf:
         messages.append((stamp + 1000, "/tf", tfm, tf_message(types, [(stamp, parent, child, T)], ros1)))
     if content.tf_static:
         t0 = min(m[0] for m in messages) if messages else 0
-        messages.append((t0, "/tf_static", tfm, tf_message(types, [(0, p, c, T) for p, c, T in content.tf_static],
-                                                           ros1)))
+        static = tf_message(types, [(0, p, c, T) for p, c, T in content.tf_static], ros1)
+        messages.append((t0, "/tf_static", tfm, static))
     with writer:
         conns = {}
         for _, topic, msgtype, _ in messages:

@@ -6,6 +6,7 @@ name in every command (``filter``, ``model``, ``noise``, ``association``, ``exec
 ``outputs``); docs/configuration.md lists every key. Naming: ``*Config`` is a command's whole tree
 (one file), ``*Settings`` one section of it. Sections that already are a library settings class are
 used as they are (``noise`` of ``run`` is :class:`~sigmaslam.pipeline.planar.NoiseSettings`,
+``odometry`` :class:`~sigmaslam.pipeline.controls.OdometrySettings`,
 ``extraction`` :class:`~sigmaslam.features.extract.ExtractionSettings`, ``sim``
 :class:`~sigmaslam.sim.config.SimSettings`), so their own checks run when a file sets them.
 
@@ -24,6 +25,7 @@ from typing import Any, Literal
 from ..choices import ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
+from ..pipeline.controls import OdometrySettings
 from ..pipeline.planar import NoiseSettings, SlamSettings
 from ..pipeline.slam2d import Slam2DSettings
 from ..sim.config import SimSettings, sim_layout
@@ -142,6 +144,13 @@ class RunDataSettings:
     corrupting their increments with the campus odometry error model, with this seed (none: the
     dataset's own odometry)."""
 
+    points_topic: str | None = None
+    """ROS bags: the ``sensor_msgs/PointCloud2`` topic, needed when there are several
+    (``--points-topic``)."""
+    odom_topic: str | None = None
+    """ROS bags: the ``nav_msgs/Odometry`` topic or ``/tf``, needed when there are several
+    (``--odom-topic``)."""
+
     def __post_init__(self) -> None:
         if self.max_scans is not None and self.max_scans < 1:
             raise ParameterError("--max-scans must be at least 1")
@@ -170,6 +179,7 @@ class RunConfig:
     map: RunMapSettings = field(default_factory=RunMapSettings)
     extraction: ExtractionSettings = field(default_factory=ExtractionSettings)
     data: RunDataSettings = field(default_factory=RunDataSettings)
+    odometry: OdometrySettings = field(default_factory=OdometrySettings)
     execution: RunExecutionSettings = field(default_factory=RunExecutionSettings)
     outputs: OutputSettings = field(default_factory=OutputSettings)
 

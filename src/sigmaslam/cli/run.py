@@ -34,22 +34,24 @@ def _progress_bar():
     return bar, progress
 
 
-def open_scans(path: Path):
-    """Open a scan dataset: the datasets registry's ``open_dataset`` when there is one, else uos."""
-    from .. import datasets
+def open_scans(path: Path, points_topic: str | None = None, odom_topic: str | None = None):
+    """Open a scan dataset with the datasets registry (format detected); the topics are for ROS bags."""
+    from ..datasets.registry import detect_format, open_dataset
+    from ..errors import ParameterError
 
-    opener = getattr(datasets, "open_dataset", None)
-    if opener is not None:
-        return opener(path)
-    from ..datasets.uos import UosDataset
-
-    return UosDataset(path)
+    topics = {k: v for k, v in (("points_topic", points_topic), ("odom_topic", odom_topic)) if v is not None}
+    if topics and detect_format(path) != "rosbag":
+        names = ", ".join("--" + k.replace("_", "-") for k in topics)
+        raise ParameterError(f"{names}: {path} is not a ROS bag or MCAP file")
+    return open_dataset(path, **topics)
 
 
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
 RUN_FLAGS = {"filter_name": "filter.name", "filters": "filter.names", "mode": "filter.mode",
              "motion": "model.motion", "seed": "filter.seed", "max_scans": "data.max_scans",
-             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers"}
+             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers",
+             "odometry": "odometry.source", "points_topic": "data.points_topic",
+             "odom_topic": "data.odom_topic"}
 
 
 def filter_list(text: str) -> list[str]:
@@ -84,11 +86,19 @@ def filter_list(text: str) -> list[str]:
 @click.option("--workers", type=click.IntRange(min=0), default=None,
               help="Processes reading and extracting the next scans while the filter runs "
                    "(0: all in one process; default: one per CPU). Same results either way.")
+@click.option("--odometry", "odometry", default="dataset", show_default=True, metavar="SOURCE",
+              help="Motion between scans: dataset (its own odometry), constant-velocity, kiss-icp, "
+                   "or a TUM/KITTI poses file (interpolated to the scan stamps or matched by index).")
+@click.option("--points-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the sensor_msgs/PointCloud2 topic (when there are several).")
+@click.option("--odom-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the nav_msgs/Odometry topic or /tf (when there are several).")
 @config_options
 @click.pass_context
 def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str | None, mode: str,
         motion: str, out: Path | None, seed: int, max_scans: int | None, n_max: int, no_figures: bool,
-        workers: int | None, config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
+        workers: int | None, odometry: str, points_topic: str | None, odom_topic: str | None,
+        config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
@@ -96,11 +106,13 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     resolved configuration (config.toml) to OUT. Settings: defaults < --config < --param < flags.
     """
     from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+    from ..pipeline.controls import apply_odometry_source
     from .configs import RunConfig
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,
-              "no_figures": not no_figures, "workers": workers}
+              "no_figures": not no_figures, "workers": workers, "odometry": odometry,
+              "points_topic": points_topic, "odom_topic": odom_topic}
     config = resolve(RunConfig, config_file, params, given(ctx, RUN_FLAGS, values))
     if dump_config:
         click.echo(dump_text(config, "run"), nl=False)
@@ -109,7 +121,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
-    scans = open_scans(dataset)
+    scans = open_scans(dataset, config.data.points_topic, config.data.odom_topic)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
 
@@ -122,9 +134,10 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     description = str(dataset)
     if config.filter.names:
         with bar:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
                                   max_scans=max_scans, progress=progress, description=description,
-                                  workers=workers)
+                                  workers=workers, motion_prior=prior)
         write_comparison(results, out, figures=figures, config_toml=toml)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
@@ -132,9 +145,10 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
             click.echo(consistency_line(r))
     else:
         with bar:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
                                      max_scans=max_scans, progress=progress, description=description,
-                                     workers=workers)
+                                     workers=workers, motion_prior=prior)
         write_run(result, out, figures=figures, config_toml=toml)
         if result.metrics:
             m = result.metrics

@@ -41,7 +41,8 @@ def slerp(q0: ArrayLike, q1: ArrayLike, alpha: ArrayLike) -> Array:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
-def interpolate_poses(times: ArrayLike, poses: ArrayLike, query: ArrayLike) -> tuple[Array, NDArray[np.bool_]]:
+def interpolate_poses(times: ArrayLike, poses: ArrayLike,
+                      query: ArrayLike) -> tuple[Array, NDArray[np.bool_]]:
     """Poses ``(M, 4, 4)`` at the times ``query`` ``(M,)`` from samples ``poses`` ``(N, 4, 4)`` at
     increasing ``times`` ``(N,)``, and a mask ``(M,)`` of the query times inside ``[t_0, t_{N−1}]``.
 

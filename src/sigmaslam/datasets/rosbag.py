@@ -168,7 +168,8 @@ class _TransformTree:
             frames.append(parent)
         return frames
 
-    def poses(self, frames: list[str], query: NDArray[np.int64], origin: int) -> tuple[Array, NDArray[np.bool_]]:
+    def poses(self, frames: list[str], query: NDArray[np.int64],
+              origin: int) -> tuple[Array, NDArray[np.bool_]]:
         """``T_top_frame`` ``(M, 4, 4)`` along the chain ``frames`` (bottom first) at ``query`` ns,
         and which query times every dynamic edge of the chain covers."""
         T = np.broadcast_to(np.eye(4), (query.size, 4, 4)).copy()
@@ -280,7 +281,8 @@ class RosbagDataset(ScanDataset):
         if not log_times:
             raise InputError(root, f"topic {topic} has no messages")
         if len(frames) > 1:
-            raise InputError(root, f"the clouds of {topic} come in several frames ({', '.join(sorted(frames))})")
+            raise InputError(root, f"the clouds of {topic} come in several frames "
+                                   f"({', '.join(sorted(frames))})")
         self.frame = frames.pop()
         stamps_ns = np.asarray(stamps, dtype=np.int64)
         self._origin = int(stamps_ns.min())
@@ -334,7 +336,8 @@ class RosbagDataset(ScanDataset):
         self.odometry_frame = world
         order = np.argsort(np.asarray(times, dtype=np.int64), kind="stable")
         t = (np.asarray(times, dtype=np.int64)[order] - self._origin).astype(float)
-        T_world_child, ok = interpolate_poses(t, np.asarray(poses)[order], (stamps - self._origin).astype(float))
+        query = (stamps - self._origin).astype(float)
+        T_world_child, ok = interpolate_poses(t, np.asarray(poses)[order], query)
         if child in ("", self.frame) or self.frame == "":
             return T_world_child, ok
         frames_up = tree.chain(self.frame, child)

@@ -197,14 +197,18 @@ class PlanarSlam:
     def engine(self) -> SlamEngine:
         return self.slam_step.engine
 
-    def step(self, odometry: Array | None, planes: list, scan_index: int) -> StepRecord:
-        """Process one scan's odometry ``u`` (None for the first scan) and measured planes."""
+    def step(self, odometry: Array | None, planes: list, scan_index: int,
+             Q: Array | None = None) -> StepRecord:
+        """Process one scan's odometry ``u`` (None for the first scan) and measured planes; ``Q`` is
+        the control's noise (default: the odometry noise of ``u``, ``NoiseSettings.odometry_covariance``)."""
         self.stage_seconds.clear()
         t0 = time.perf_counter()
         planes = [p for p in planes if p.n_points >= self.settings.min_points]
         z, R = plane_measurements(planes, self.settings.noise)                                # eq 31
         noise = self.settings.noise
-        controls = [] if odometry is None else [Control(odometry, noise.odometry_covariance(odometry))]
+        if Q is None and odometry is not None:
+            Q = noise.odometry_covariance(odometry)
+        controls = [] if odometry is None else [Control(odometry, Q)]
         outcome = self.slam_step(self.state, controls, Measurements(z, R, features=planes, stamp=scan_index))
         total = time.perf_counter() - t0
         st = self.stage_seconds

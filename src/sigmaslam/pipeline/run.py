@@ -29,6 +29,7 @@ from ..features.extract import PlaneExtractor
 from ..geometry import state_to_pose
 from ..slam.plane_map import PlaneMap
 from ..slam.planes import odometry_increment
+from .controls import ConstantVelocity, control_pose
 from .metrics import planar_metrics
 from .planar import PlanarSlam, SlamSettings
 from .scans import ScanPlanes, scan_planes
@@ -199,6 +200,7 @@ def run_planar_slam(
     progress: Progress | None = None,
     description: str = "",
     workers: int | None = None,
+    motion_prior: ConstantVelocity | None = None,
 ) -> RunResult:
     """Planar SLAM with rule ``filter_name`` over ``dataset`` (scans, or a list of :class:`ScanPlanes`).
 
@@ -206,7 +208,10 @@ def run_planar_slam(
     ``ground_truth`` defaults to the dataset's own (``dataset.ground_truth``) when it has one; with
     truth the result's ``metrics`` are filled in. ``workers`` processes read and extract the next
     scans while this one filters (0: all in-process; None: one per CPU for a scan dataset, see
-    :func:`resolve_workers`); the result is the same either way.
+    :func:`resolve_workers`); the result is the same either way. With ``motion_prior`` (a
+    :class:`~sigmaslam.pipeline.controls.ConstantVelocity`) the dataset's odometry is not used: each
+    prediction repeats the last estimated motion (:mod:`sigmaslam.pipeline.controls`), and the
+    result's ``odometry`` holds those controls chained from the first pose.
     """
     settings = replace(settings or SlamSettings(), filter=filter_name)
     if ground_truth is None:
@@ -219,7 +224,7 @@ def run_planar_slam(
         total = _length(dataset, max_scans)
     stream = iter(sequence)
     try:
-        return _run(stream, settings, ground_truth, progress, description, filter_name, total)
+        return _run(stream, settings, ground_truth, progress, description, filter_name, total, motion_prior)
     finally:  # a generator's close stops its worker processes on every exit (errors, Ctrl-C)
         close = getattr(stream, "close", None)
         if close is not None:
@@ -227,20 +232,28 @@ def run_planar_slam(
 
 
 def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: Array | None,
-         progress: Progress | None, description: str, filter_name: str, total: int | None) -> RunResult:
+         progress: Progress | None, description: str, filter_name: str, total: int | None,
+         motion_prior: ConstantVelocity | None = None) -> RunResult:
     wall0 = time.perf_counter()
     slam: PlanarSlam | None = None
     prev_pose = None
     records, rows = [], []
     decisions = DecisionLog()
     for k, item in enumerate(sequence):
+        Q = None
         if slam is None:
             slam = PlanarSlam(settings, item.odometry_pose)
             u = None
-        else:
+            odometry_pose = item.odometry_pose
+        elif motion_prior is None:
             u = odometry_increment(prev_pose, item.odometry_pose)
+            odometry_pose = item.odometry_pose
+        else:  # the controls chained: what the filter was told the motion was
+            u, Q = motion_prior.control([r.x_vehicle for r in records[-2:]], [r[1] for r in rows[-2:]],
+                                        item.timestamp)
+            odometry_pose = rows[-1][2] @ control_pose(u)
         prev_pose = item.odometry_pose
-        rec = slam.step(u, item.planes, item.index)
+        rec = slam.step(u, item.planes, item.index, Q=Q)
         rec.timings["extract"] = item.extract_seconds
         rec.timings["read"] = item.read_seconds
         for d in rec.decisions:
@@ -248,7 +261,7 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
         decisions.extend(rec.decisions)
         rec.decisions = []  # spooled to disk: a long run's memory must not grow with its log
         records.append(rec)
-        rows.append((item.index, item.timestamp, item.odometry_pose))
+        rows.append((item.index, item.timestamp, odometry_pose))
         if progress is not None:
             progress(filter_name, k + 1, total)
     wall = time.perf_counter() - wall0
@@ -283,6 +296,8 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
         covariance_health=slam.engine.health.as_dict(),
         merges=[{"scan": int(r.scan), **m} for r in records for m in r.merges],
     )
+    if motion_prior is not None:  # recorded with the run: its odometry.tum are these controls, not data
+        result.settings["motion_prior"] = {"model": "constant_velocity", "sigma": list(motion_prior.sigma)}
     result.timings["n_landmarks"] = np.array([r.n_landmarks for r in records], dtype=float)
     result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
     result.timings["n_matches"] = np.array([r.n_matches for r in records], dtype=float)
@@ -324,12 +339,13 @@ def run_filters(
     progress: Progress | None = None,
     description: str = "",
     workers: int | None = None,
+    motion_prior: ConstantVelocity | None = None,
 ) -> list[RunResult]:
     """Run several filters on the same planes: extraction once, then one run per filter.
 
     Each result's ``wall_seconds`` includes the shared extraction time, so ``scans_per_second`` is
     end to end for every filter. ``workers``: processes for the extraction (see
-    :func:`extract_sequence`).
+    :func:`extract_sequence`); ``motion_prior`` as in :func:`run_planar_slam`.
     """
     if ground_truth is None:
         ground_truth = dataset_ground_truth(dataset)
@@ -339,7 +355,7 @@ def run_filters(
     results = []
     for name in filters:
         r = run_planar_slam(sequence, name, settings=settings, ground_truth=ground_truth,
-                            progress=progress, description=description)
+                            progress=progress, description=description, motion_prior=motion_prior)
         r.wall_seconds += t_extract
         results.append(r)
     return results
