@@ -37,7 +37,7 @@ class BagContent:
     clouds: list[Cloud]
     odometry: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (stamp ns, 4×4 T_odom_base)
     odom_topic: str = "/odom"
-    odom_frames: tuple[str, str] = ("odom", "base_link")
+    odom_frames: tuple[str, str] = ("odom", "lidar")
     tf: list[tuple[int, str, str, np.ndarray]] = field(default_factory=list)  # (stamp, parent, child, T)
     tf_static: list[tuple[str, str, np.ndarray]] = field(default_factory=list)
     points_topic: str = "/points"
@@ -131,6 +131,11 @@ def write_bag(path: Path, content: BagContent, kind: str = "sqlite3") -> Path:
 
     ros1 = kind == "ros1"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1 and "tf2_msgs/msg/TFMessage" not in store.types:  # not in rosbags' noetic store
+        from rosbags.typesys import get_types_from_msg
+
+        definition = "geometry_msgs/TransformStamped[] transforms"
+        store.register(get_types_from_msg(definition, "tf2_msgs/msg/TFMessage"))
     types = store.types
     serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
     if ros1:

@@ -223,6 +223,8 @@ class RosbagDataset(ScanDataset):
         if not root.exists():
             raise InputError(root, "no such file or folder")
         check_range_limits(min_range, max_range)
+        name = root.stem if root.is_file() else root.resolve().name
+        super().__init__(root, name, [])
         self.min_range, self.max_range = float(min_range), float(max_range)
         self._reader: Any = None
         highlevel = _rosbags_highlevel()
@@ -233,8 +235,7 @@ class RosbagDataset(ScanDataset):
             if isinstance(exc, InputError):
                 raise
             raise InputError(root, f"cannot read this bag: {exc}") from None
-        name = root.stem if root.is_file() else root.resolve().name
-        super().__init__(root, name, list(range(len(self._log_times))))
+        self.numbers = list(range(len(self._log_times)))
 
     # ------------------------------------------------------------------ opening and indexing
 
@@ -291,7 +292,8 @@ class RosbagDataset(ScanDataset):
         tf_conns = [c for c in reader.connections if c.msgtype == TFMESSAGE]
         odom_conns = [c for c in reader.connections if c.topic == odom and c.msgtype == ODOMETRY]
         odo_times, odo_poses, odo_frames = [], [], set()
-        for conn, _, raw in reader.messages(connections=tf_conns + odom_conns):
+        wanted = tf_conns + odom_conns
+        for conn, _, raw in reader.messages(connections=wanted) if wanted else ():  # () would read all
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.msgtype == ODOMETRY:
                 odo_times.append(_stamp_ns(msg.header))
@@ -398,13 +400,13 @@ class RosbagDataset(ScanDataset):
             extra["intensity"] = fields["intensity"].reshape(-1)[keep]
         return Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self._poses[i].copy(),
                     grid_shape=(int(msg.height), int(msg.width)) if organized else None,
-                    valid=keep if organized else None, timestamp=self._stamps[i] * 1e-9,
+                    valid=keep if organized else None, timestamp=float(self.timestamps[i]),
                     source=where, extra=extra)
 
     @property
     def timestamps(self) -> Array:
-        """``(N,)`` header stamps of the scans, seconds."""
-        return self._stamps * 1e-9
+        """``(N,)`` header stamps of the scans in seconds (whole seconds exact, nanoseconds rounded once)."""
+        return (self._stamps // 1_000_000_000).astype(float) + (self._stamps % 1_000_000_000) / 1e9
 
     @property
     def stamps_ns(self) -> NDArray[np.int64]:
