@@ -6,13 +6,15 @@ odometry, :class:`ConstantVelocity` predicts that the vehicle repeats its last *
 ``ΔT = T̂_{k−2}⁻¹ T̂_{k−1}`` from the filter's two latest pose means, scaled to the new time step
 (translation and rotation vector multiplied by ``r = (t_k − t_{k−1}) / (t_{k−1} − t_{k−2})``,
 constant body-frame linear and angular velocity), with ``Q = diag(σ²)`` for the change of velocity
-over one scan interval. The second scan has no earlier motion: its control is zero with the same
-``Q`` (and the slip recovery widens it when the planes say the guess is wrong).
+over one scan interval. The second scan has no earlier motion: its control is zero, with
+``Q = diag(σ₀²)`` for a whole unknown increment (and the slip recovery widens either when the
+planes say the guess is wrong).
 
-The default σ is the largest, over the three synthetic worlds (campus, urban, hall; calibration
-seed 1000, not used for evaluation), of the root-mean-square change of the true increment between
-consecutive scans, ``√mean((u_k − u_{k−1})²)`` per component: the error of a perfect
-constant-velocity guess (docs/datasets.md, "Odometry sources").
+The defaults are the largest, over the three synthetic worlds (campus, urban, hall; calibration
+seed 1000, not used for evaluation), per component, of the root-mean-square change of the true
+increment between consecutive scans, ``√mean((u_k − u_{k−1})²)`` (σ: the error of a perfect
+constant-velocity guess), and of the root-mean-square true increment ``√mean(u_k²)`` (σ₀: the
+error of guessing no motion) (docs/datasets.md, "Odometry sources").
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ __all__ = ["CONSTANT_VELOCITY_SIGMA", "ODOMETRY_SOURCES", "ConstantVelocity", "O
 #: per-scan σ of the change of velocity [δx δy δz] (m), [δα δβ δγ] (rad): the per-component maximum
 #: over campus, urban and hall of the RMS change of the true increment (seed 1000), rounded up
 CONSTANT_VELOCITY_SIGMA = (0.042, 0.027, 0.0086, 0.014, 0.017, 0.033)
+#: σ₀ of the first increment (no velocity yet): the per-component maximum over the same worlds of the
+#: RMS true increment, rounded up
+FIRST_STEP_SIGMA = (1.01, 0.055, 0.0068, 0.0085, 0.012, 0.09)
 
 
 def rotation_vector(R: Array) -> Array:
@@ -60,25 +65,33 @@ class ConstantVelocity:
 
     Attributes:
         sigma: per-scan standard deviations of ``[δx δy δz]`` (m) and ``[δα δβ δγ]`` (rad).
+        first_sigma: the same for the first increment, guessed as zero.
     """
 
     sigma: tuple[float, float, float, float, float, float] = CONSTANT_VELOCITY_SIGMA
+    first_sigma: tuple[float, float, float, float, float, float] = FIRST_STEP_SIGMA
 
     def __post_init__(self) -> None:
-        s = np.asarray(self.sigma, dtype=float)
-        if s.shape != (6,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
-            raise ParameterError(f"constant-velocity sigma must be 6 positive numbers, got {self.sigma}")
+        for name in ("sigma", "first_sigma"):
+            s = np.asarray(getattr(self, name), dtype=float)
+            if s.shape != (6,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+                raise ParameterError(f"constant-velocity {name} must be 6 positive numbers, got {s.tolist()}")
 
     @property
     def Q(self) -> Array:
-        """``diag(σ²)`` (6×6)."""
+        """``diag(σ²)`` (6×6) of a constant-velocity step."""
         return np.diag(np.asarray(self.sigma, dtype=float) ** 2)
+
+    @property
+    def Q_first(self) -> Array:
+        """``diag(σ₀²)`` (6×6) of the first step (zero motion guessed)."""
+        return np.diag(np.asarray(self.first_sigma, dtype=float) ** 2)
 
     def control(self, estimates: list[Array], stamps: list[float], stamp: float) -> tuple[Array, Array]:
         """``(u, Q)`` of the next scan at time ``stamp`` from the vehicle state means ``estimates``
         (``[x y z α β γ]`` of the scans so far, oldest first) and their times ``stamps``."""
         if len(estimates) < 2:
-            return np.zeros(6), self.Q
+            return np.zeros(6), self.Q_first
         dT = relative_pose(state_to_pose(estimates[-2]), state_to_pose(estimates[-1]))
         prev_dt, dt = stamps[-1] - stamps[-2], stamp - stamps[-1]
         r = dt / prev_dt if prev_dt > 0 and dt > 0 else 1.0
@@ -109,6 +122,8 @@ class OdometrySettings:
     (interpolated to the scan stamps, or matched by index) (``--odometry``)."""
     constant_velocity_sigma: tuple[float, float, float, float, float, float] = CONSTANT_VELOCITY_SIGMA
     """constant-velocity: per-scan σ of the change of ``[δx δy δz]`` (m) and ``[δα δβ δγ]`` (rad)."""
+    constant_velocity_first_sigma: tuple[float, float, float, float, float, float] = FIRST_STEP_SIGMA
+    """constant-velocity: σ of the first increment (no velocity yet, zero motion guessed)."""
     kiss_max_range: float = 100.0
     """kiss-icp: points farther than this (m) are not registered."""
     kiss_voxel_size: float | None = None
@@ -117,7 +132,7 @@ class OdometrySettings:
     def __post_init__(self) -> None:
         if not str(self.source).strip():
             raise ParameterError("odometry.source: give dataset, constant-velocity, kiss-icp or a poses file")
-        ConstantVelocity(self.constant_velocity_sigma)
+        ConstantVelocity(self.constant_velocity_sigma, self.constant_velocity_first_sigma)
         if not self.kiss_max_range > 0:
             raise ParameterError(f"kiss_max_range must be > 0, got {self.kiss_max_range}")
         if self.kiss_voxel_size is not None and not self.kiss_voxel_size > 0:
@@ -137,7 +152,8 @@ def apply_odometry_source(dataset, settings: OdometrySettings, max_scans: int | 
                              "and no /tf): choose --odometry constant-velocity, kiss-icp or a poses file")
         return dataset, None
     if source == "constant-velocity":
-        return dataset, ConstantVelocity(settings.constant_velocity_sigma)
+        prior = ConstantVelocity(settings.constant_velocity_sigma, settings.constant_velocity_first_sigma)
+        return dataset, prior
     if source == "kiss-icp":
         poses = kiss_icp_poses(dataset, max_range=settings.kiss_max_range,
                                voxel_size=settings.kiss_voxel_size, max_scans=max_scans, progress=progress)

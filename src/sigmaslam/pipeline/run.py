@@ -297,7 +297,8 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
         merges=[{"scan": int(r.scan), **m} for r in records for m in r.merges],
     )
     if motion_prior is not None:  # recorded with the run: its odometry.tum are these controls, not data
-        result.settings["motion_prior"] = {"model": "constant_velocity", "sigma": list(motion_prior.sigma)}
+        result.settings["motion_prior"] = {"model": "constant_velocity", "sigma": list(motion_prior.sigma),
+                                           "first_sigma": list(motion_prior.first_sigma)}
     result.timings["n_landmarks"] = np.array([r.n_landmarks for r in records], dtype=float)
     result.timings["n_planes"] = np.array([r.n_planes for r in records], dtype=float)
     result.timings["n_matches"] = np.array([r.n_matches for r in records], dtype=float)
