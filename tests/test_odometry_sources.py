@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline_world import sequence
 from sigmaslam.datasets.interpolation import interpolate_poses, slerp
 from sigmaslam.datasets.odometry_sources import WithOdometry, kiss_icp_poses, poses_from_file, scan_times
 from sigmaslam.datasets.scan import Scan
@@ -14,6 +15,8 @@ from sigmaslam.errors import InputError, ParameterError
 from sigmaslam.geometry import (
     make_pose,
     matrix_to_quaternion,
+    pose_to_state,
+    quaternion_to_matrix,
     relative_pose,
     rot_z,
     rotation_angle,
@@ -65,8 +68,6 @@ def test_slerp_is_the_constant_rate_rotation_along_the_shorter_arc():
         for a in (0.0, 0.25, 0.5, 1.0):
             q = slerp(q0, -q1 if a == 0.5 else q1, a)  # the sign of q1 must not matter
             expected = R0 @ so3_exp(a * w)
-            from sigmaslam.geometry import quaternion_to_matrix
-
             assert rotation_angle(quaternion_to_matrix(q).T @ expected) < 1e-7  # arccos loses half the digits
 
 
@@ -172,10 +173,7 @@ def test_constant_velocity_repeats_the_last_motion_scaled_to_the_time_step():
     cv = ConstantVelocity()
     x0 = np.array([1.0, 2.0, 0.0, 0.01, -0.02, 0.5])
     dT = make_pose(rpy_to_matrix([0.02, 0.01, 0.1]), [0.8, 0.1, 0.0])
-    x1_pose = state_to_pose(x0) @ dT
-    from sigmaslam.geometry import pose_to_state
-
-    x1 = pose_to_state(x1_pose)
+    x1 = pose_to_state(state_to_pose(x0) @ dT)
     u, Q = cv.control([x0, x1], [0.0, 0.1], 0.2)
     np.testing.assert_allclose(control_pose(u), dT, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(Q, np.diag(np.square(cv.sigma)))
@@ -191,8 +189,6 @@ def test_constant_velocity_repeats_the_last_motion_scaled_to_the_time_step():
 
 def test_a_constant_velocity_run_predicts_from_its_own_estimates():
     """The controls of a run (its recorded odometry, chained) are the increments of its own estimates."""
-    from pipeline_world import sequence
-
     seq, truth = sequence(40, seed=0)
     r = run_planar_slam(seq, "ckf", ground_truth=truth, motion_prior=ConstantVelocity())
     assert r.settings["motion_prior"]["model"] == "constant_velocity"

@@ -35,11 +35,12 @@ __all__ = ["CONSTANT_VELOCITY_SIGMA", "ODOMETRY_SOURCES", "ConstantVelocity", "O
            "apply_odometry_source", "control_pose", "rotation_vector"]
 
 #: per-scan σ of the change of velocity [δx δy δz] (m), [δα δβ δγ] (rad): the per-component maximum
-#: over campus, urban and hall of the RMS change of the true increment (seed 1000), rounded up
-CONSTANT_VELOCITY_SIGMA = (0.042, 0.027, 0.0086, 0.014, 0.017, 0.033)
+#: over campus, urban and hall of the RMS change of the true increment (seed 1000), rounded up to two
+#: significant digits
+CONSTANT_VELOCITY_SIGMA = (0.043, 0.027, 0.0087, 0.015, 0.017, 0.034)
 #: σ₀ of the first increment (no velocity yet): the per-component maximum over the same worlds of the
-#: RMS true increment, rounded up
-FIRST_STEP_SIGMA = (1.01, 0.055, 0.0068, 0.0085, 0.012, 0.09)
+#: RMS true increment, rounded up to two significant digits
+FIRST_STEP_SIGMA = (1.1, 0.055, 0.0062, 0.0081, 0.011, 0.09)
 
 
 def rotation_vector(R: Array) -> Array:
@@ -159,6 +160,6 @@ def apply_odometry_source(dataset, settings: OdometrySettings, max_scans: int | 
                                voxel_size=settings.kiss_voxel_size, max_scans=max_scans, progress=progress)
         return WithOdometry(dataset, poses, "kiss-icp"), None
     if not Path(source).is_file():
-        raise InputError(source, "no such poses file (odometry sources: dataset, constant-velocity, "
-                                 "kiss-icp, or a TUM/KITTI poses file)")
+        raise InputError(source, f"no such poses file (odometry sources: {', '.join(ODOMETRY_SOURCES)}, "
+                                 "or a TUM/KITTI poses file)")
     return WithOdometry(dataset, poses_from_file(source, dataset), source), None
