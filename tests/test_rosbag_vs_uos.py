@@ -79,6 +79,14 @@ def test_uos_folder_and_ros2_bag_give_the_same_trajectory(campus, bag):
     np.testing.assert_array_equal(b.timestamps, (T0 + np.arange(N_SCANS) * PERIOD) / 1e9)
 
 
+def test_worker_processes_read_the_bag_as_one_process_does(bag):
+    ds = open_dataset(bag)
+    ds[0]  # the parent has the bag open when the workers fork: they must open their own
+    one = run_planar_slam(ds, "ckf", workers=0, max_scans=3)
+    two = run_planar_slam(ds, "ckf", workers=2, max_scans=3)
+    np.testing.assert_array_equal(two.poses, one.poses)
+
+
 def test_run_on_a_bag_writes_the_scan_stamps(bag, tmp_path):
     out = tmp_path / "o"
     assert main(["run", str(bag), "--filter", "ckf", "--out", str(out), "--max-scans", "3", "--no-figures",

@@ -26,7 +26,8 @@ count is ``dataset.dropped``). With no odometry at all every pose is the identit
 
 The bag is indexed once when the dataset is opened (every cloud's header is read, the odometry
 messages are decoded); a scan's points are read when the scan is asked for. The dataset pickles
-without its open reader, so worker processes reopen the bag.
+without its open reader, and a forked worker process does not use its parent's: each process
+opens the bag itself.
 """
 
 from __future__ import annotations
@@ -227,6 +228,7 @@ class RosbagDataset(ScanDataset):
         super().__init__(root, name, [])
         self.min_range, self.max_range = float(min_range), float(max_range)
         self._reader: Any = None
+        self._reader_pid = 0
         highlevel = _rosbags_highlevel()
         try:
             with self._open_reader(highlevel, root) as reader:
@@ -358,17 +360,19 @@ class RosbagDataset(ScanDataset):
         return state
 
     def _open(self):
+        if self._reader is not None and self._reader_pid != os.getpid():
+            self._reader = None  # inherited by a forked worker: its file handles are the parent's
         if self._reader is None:
             reader = self._open_reader(_rosbags_highlevel(), self.root)
             reader.open()
-            self._reader = reader
+            self._reader, self._reader_pid = reader, os.getpid()
         return self._reader
 
     def close(self) -> None:
         """Close the bag (it is reopened when a scan is read again)."""
-        if self._reader is not None:
+        if self._reader is not None and self._reader_pid == os.getpid():
             self._reader.close()
-            self._reader = None
+        self._reader = None
 
     def __del__(self) -> None:
         try:
