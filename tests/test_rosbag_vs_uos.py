@@ -110,3 +110,9 @@ def test_odometry_file_and_constant_velocity_on_a_bag_without_odometry(campus, t
     assert main(["run", str(bag), "--odometry", "constant-velocity", "--out", str(cv), "--max-scans", "3",
                  "--no-figures", "--workers", "0"]) == 0
     assert (cv / "trajectory.tum").is_file()
+
+
+def test_perturbed_odometry_and_another_source_do_not_mix(campus, tmp_path, capsys):
+    assert main(["run", str(campus), "--odometry", "constant-velocity",
+                 "--param", "data.perturb_odometry_seed=1", "--out", str(tmp_path / "o")]) == 2
+    assert "cannot be combined with --odometry constant-velocity" in capsys.readouterr().err

@@ -121,6 +121,11 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
+    if config.data.perturb_odometry_seed is not None and config.odometry.source != "dataset":
+        from ..errors import ParameterError
+
+        raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
+                             f"--odometry {config.odometry.source}")
     scans = open_scans(dataset, config.data.points_topic, config.data.odom_topic)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
