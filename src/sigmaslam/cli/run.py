@@ -35,11 +35,20 @@ def _progress_bar():
     return bar, progress
 
 
-def open_scans(path: Path, format: str | None = None):
-    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one."""
-    from ..datasets import open_dataset
+def open_scans(path: Path, format: str | None = None, points_topic: str | None = None,
+               odom_topic: str | None = None):
+    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one.
 
-    return open_dataset(path, format)
+    ``points_topic`` and ``odom_topic`` are for ROS bags (``--points-topic``, ``--odom-topic``).
+    """
+    from ..datasets.registry import detect_format, open_dataset
+    from ..errors import ParameterError
+
+    topics = {k: v for k, v in (("points_topic", points_topic), ("odom_topic", odom_topic)) if v is not None}
+    if topics and (format or detect_format(path)) != "rosbag":
+        names = ", ".join("--" + k.replace("_", "-") for k in topics)
+        raise ParameterError(f"{names}: {path} is not a ROS bag or MCAP file")
+    return open_dataset(path, format, **topics)
 
 
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
@@ -47,7 +56,9 @@ RUN_FLAGS = {"filter_name": "filter.name", "filters": "filter.names", "mode": "f
              "motion": "model.motion", "seed": "filter.seed", "max_scans": "data.max_scans",
              "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers",
              "dataset_format": "data.format", "align": "evaluation.align",
-             "registered_scans": "outputs.registered_scans", "voxel_size": "outputs.voxel_size"}
+             "registered_scans": "outputs.registered_scans", "voxel_size": "outputs.voxel_size",
+             "odometry": "odometry.source", "points_topic": "data.points_topic",
+             "odom_topic": "data.odom_topic"}
 
 
 def filter_list(text: str) -> list[str]:
@@ -95,12 +106,20 @@ def filter_list(text: str) -> list[str]:
               help="Show the run live in the rerun viewer (needs the 'rerun' extra).")
 @click.option("--rerun-save", type=click.Path(dir_okay=False, path_type=Path), default=None,
               metavar="FILE.rrd", help="Write a rerun recording of the run to FILE.rrd.")
+@click.option("--odometry", "odometry", default="dataset", show_default=True, metavar="SOURCE",
+              help="Motion between scans: dataset (its own odometry), constant-velocity, kiss-icp, "
+                   "or a TUM/KITTI poses file (interpolated to the scan stamps or matched by index).")
+@click.option("--points-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the sensor_msgs/PointCloud2 topic (when there are several).")
+@click.option("--odom-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the nav_msgs/Odometry topic or /tf (when there are several).")
 @config_options
 @click.pass_context
 def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str | None, mode: str,
         motion: str, out: Path | None, seed: int, max_scans: int | None, dataset_format: str | None,
         n_max: int, no_figures: bool, workers: int | None, align: str, registered_scans: bool,
-        voxel_size: float, rerun_spawn: bool, rerun_save: Path | None, config_file: Path | None,
+        voxel_size: float, rerun_spawn: bool, rerun_save: Path | None, odometry: str,
+        points_topic: str | None, odom_topic: str | None, config_file: Path | None,
         params: tuple[str, ...], dump_config: bool) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
@@ -109,13 +128,15 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     resolved configuration (config.toml) to OUT. Settings: defaults < --config < --param < flags.
     """
     from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+    from ..pipeline.controls import apply_odometry_source
     from ..pipeline.ply import RegisteredScans
     from .configs import RunConfig
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,
               "no_figures": not no_figures, "workers": workers, "dataset_format": dataset_format,
-              "align": align, "registered_scans": registered_scans, "voxel_size": voxel_size}
+              "align": align, "registered_scans": registered_scans, "voxel_size": voxel_size,
+              "odometry": odometry, "points_topic": points_topic, "odom_topic": odom_topic}
     config = resolve(RunConfig, config_file, params, given(ctx, RUN_FLAGS, values))
     if dump_config:
         click.echo(dump_text(config, "run"), nl=False)
@@ -124,7 +145,12 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
-    scans = open_scans(dataset, config.data.format)
+    if config.data.perturb_odometry_seed is not None and config.odometry.source != "dataset":
+        from ..errors import ParameterError
+
+        raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
+                             f"--odometry {config.odometry.source}")
+    scans = open_scans(dataset, config.data.format, config.data.points_topic, config.data.odom_topic)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
 
@@ -146,9 +172,10 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
                              ground_truth=dataset_ground_truth(scans))
     if config.filter.names:
         with bar, viewer as observer:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
                                   max_scans=max_scans, progress=progress, description=description,
-                                  workers=workers, align=align, observer=observer)
+                                  workers=workers, align=align, observer=observer, motion_prior=prior)
         write_comparison(results, out, figures=figures, config_toml=toml, registered=registered)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
@@ -156,9 +183,10 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
             click.echo(consistency_line(r))
     else:
         with bar, viewer as observer:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
                                      max_scans=max_scans, progress=progress, description=description,
-                                     workers=workers, align=align, observer=observer)
+                                     workers=workers, align=align, observer=observer, motion_prior=prior)
         write_run(result, out, figures=figures, config_toml=toml, registered=registered)
         if result.metrics:
             m = result.metrics

@@ -6,8 +6,9 @@ an optional ``detect(path) -> bool`` used by :func:`open_dataset` when no format
 registered later are tried first, so a user's loader can claim paths a built-in would take.
 Built-ins: ``uos`` (3DTK scan folders, the Hannover layout), ``points`` (folders of
 ``.npy``/``.ply``/``.pcd``/``.xyz`` files plus a poses file, named by time or number), ``depth``
-(folders of 16-bit depth images: the TUM RGB-D and slambook layouts, :mod:`.depth`) and ``kitti``
-(the KITTI odometry layout, :mod:`.kitti`).
+(folders of 16-bit depth images: the TUM RGB-D and slambook layouts, :mod:`.depth`), ``kitti``
+(the KITTI odometry layout, :mod:`.kitti`) and ``rosbag`` (ROS 1/ROS 2 bags and MCAP files,
+:mod:`.rosbag`, with the optional extra ``ros``).
 
 Example::
 
@@ -29,6 +30,7 @@ from .depth import DepthFolderDataset, detect_layout
 from .kitti import KittiDataset, is_kitti
 from .pointfiles import POINT_SUFFIXES
 from .pointfolder import PointFolderDataset
+from .rosbag import RosbagDataset, is_rosbag
 from .uos import UosDataset, find_scans
 
 
@@ -100,3 +102,6 @@ register_loader("depth", DepthFolderDataset, lambda p: detect_layout(p) is not N
                 "16-bit depth images: TUM RGB-D (depth.txt, groundtruth.txt) or slambook (pose.txt, depth/)")
 register_loader("kitti", KittiDataset, is_kitti,
                 "KITTI odometry sequence: velodyne/*.bin (float32 x y z r), calib.txt (Tr), times.txt, poses")
+register_loader("rosbag", RosbagDataset, is_rosbag,
+                "ROS 1 .bag, ROS 2 bag folder or .mcap/.db3 file: sensor_msgs/PointCloud2 + Odometry or /tf "
+                "(extra 'ros')")
