@@ -216,9 +216,10 @@ def run_planar_slam(
     scans while this one filters (0: all in-process; None: one per CPU for a scan dataset, see
     :func:`resolve_workers`); the result is the same either way. ``align``: the APE alignment of the
     metrics (:func:`~sigmaslam.pipeline.metrics.planar_metrics`); ``observer`` sees every step.
-    With ``motion_prior`` (a :class:`~sigmaslam.pipeline.controls.ConstantVelocity`) the dataset's odometry is not used: each
-    prediction repeats the last estimated motion (:mod:`sigmaslam.pipeline.controls`), and the
-    result's ``odometry`` holds those controls chained from the first pose.
+    With ``motion_prior`` (a :class:`~sigmaslam.pipeline.controls.ConstantVelocity`) the dataset's
+    odometry is not used: each prediction repeats the last estimated motion
+    (:mod:`sigmaslam.pipeline.controls`), and the result's ``odometry`` holds those controls chained
+    from the first pose.
     """
     settings = replace(settings or SlamSettings(), filter=filter_name)
     if ground_truth is None:
