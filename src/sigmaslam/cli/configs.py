@@ -6,6 +6,7 @@ name in every command (``filter``, ``model``, ``noise``, ``association``, ``exec
 ``outputs``); docs/configuration.md lists every key. Naming: ``*Config`` is a command's whole tree
 (one file), ``*Settings`` one section of it. Sections that already are a library settings class are
 used as they are (``noise`` of ``run`` is :class:`~sigmaslam.pipeline.planar.NoiseSettings`,
+``odometry`` :class:`~sigmaslam.pipeline.controls.OdometrySettings`,
 ``extraction`` :class:`~sigmaslam.features.extract.ExtractionSettings`, ``sim``
 :class:`~sigmaslam.sim.config.SimSettings`), so their own checks run when a file sets them.
 
@@ -21,9 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ..choices import ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
+from ..choices import ALIGNMENTS, ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
+from ..pipeline.controls import OdometrySettings
 from ..pipeline.planar import NoiseSettings, SlamSettings
 from ..pipeline.slam2d import Slam2DSettings
 from ..sim.config import SimSettings, sim_layout
@@ -60,7 +62,31 @@ class OutputSettings:
     """Write the PNG figures (``--no-figures`` turns them off)."""
 
 
+@dataclass
+class EvaluationSettings:
+    """``[evaluation]``: how the estimate is compared with the truth in ``metrics.json``."""
+
+    align: Literal[ALIGNMENTS] = "none"  # type: ignore[valid-type]
+    """Alignment of the estimate to the truth before the APE: ``none`` (the estimate is in the
+    truth's frame), ``se3`` (rigid Umeyama fit of the positions), ``sim3`` (with scale)."""
+
+
 # --------------------------------------------------------------------------- run
+
+
+@dataclass
+class RunOutputSettings(OutputSettings):
+    """``[outputs]`` of ``run``."""
+
+    registered_scans: bool = False
+    """Also write ``registered_scans.ply``: the scans moved by the estimated poses, voxel-averaged
+    (the scans are read a second time)."""
+    voxel_size: float = 0.1
+    """Edge of the voxels of ``registered_scans.ply`` (m)."""
+
+    def __post_init__(self) -> None:
+        if not self.voxel_size > 0:
+            raise ParameterError(f"voxel_size must be > 0, got {self.voxel_size}")
 
 
 @dataclass
@@ -133,14 +159,24 @@ class RunMapSettings:
 
 @dataclass
 class RunDataSettings:
-    """``[data]`` of ``run``: which part of the dataset is processed."""
+    """``[data]`` of ``run``: how the dataset is read and which part of it is processed."""
 
+    format: str | None = None
+    """The dataset's loader (``points``, ``uos``, ``depth``, ``kitti`` or one registered with
+    ``register_loader``; ``--format``); none: detected from the folder's content."""
     max_scans: int | None = None
     """Process only the first N scans (none: all)."""
     perturb_odometry_seed: int | None = None
     """Evaluate on the dataset's reference poses: take them as the truth and make the odometry by
     corrupting their increments with the campus odometry error model, with this seed (none: the
     dataset's own odometry)."""
+
+    points_topic: str | None = None
+    """ROS bags: the ``sensor_msgs/PointCloud2`` topic, needed when there are several
+    (``--points-topic``)."""
+    odom_topic: str | None = None
+    """ROS bags: the ``nav_msgs/Odometry`` topic or ``/tf``, needed when there are several
+    (``--odom-topic``)."""
 
     def __post_init__(self) -> None:
         if self.max_scans is not None and self.max_scans < 1:
@@ -170,8 +206,10 @@ class RunConfig:
     map: RunMapSettings = field(default_factory=RunMapSettings)
     extraction: ExtractionSettings = field(default_factory=ExtractionSettings)
     data: RunDataSettings = field(default_factory=RunDataSettings)
+    odometry: OdometrySettings = field(default_factory=OdometrySettings)
     execution: RunExecutionSettings = field(default_factory=RunExecutionSettings)
-    outputs: OutputSettings = field(default_factory=OutputSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+    outputs: RunOutputSettings = field(default_factory=RunOutputSettings)
 
     def slam_settings(self) -> SlamSettings:
         """The :class:`~sigmaslam.pipeline.planar.SlamSettings` of the run (its ``filter`` is
@@ -273,6 +311,7 @@ class Slam2DConfig:
     model: Slam2DModelSettings = field(default_factory=Slam2DModelSettings)
     noise: Slam2DNoiseSettings = field(default_factory=Slam2DNoiseSettings)
     association: Slam2DAssociationSettings = field(default_factory=Slam2DAssociationSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
     outputs: OutputSettings = field(default_factory=OutputSettings)
 
     def settings(self) -> Slam2DSettings:

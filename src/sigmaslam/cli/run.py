@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ..choices import MODES, MOTIONS
+from ..choices import ALIGNMENTS, MODES, MOTIONS
 from .config_options import config_options, dump_text, given, resolve
 
 FILTER_CHOICES = ["rspkf", "ukf", "ckf", "ekf"]
@@ -40,22 +40,30 @@ def _progress_bar():
     return bar, progress
 
 
-def open_scans(path: Path):
-    """Open a scan dataset: the datasets registry's ``open_dataset`` when there is one, else uos."""
-    from .. import datasets
+def open_scans(path: Path, format: str | None = None, points_topic: str | None = None,
+               odom_topic: str | None = None):
+    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one.
 
-    opener = getattr(datasets, "open_dataset", None)
-    if opener is not None:
-        return opener(path)
-    from ..datasets.uos import UosDataset
+    ``points_topic`` and ``odom_topic`` are for ROS bags (``--points-topic``, ``--odom-topic``).
+    """
+    from ..datasets.registry import detect_format, open_dataset
+    from ..errors import ParameterError
 
-    return UosDataset(path)
+    topics = {k: v for k, v in (("points_topic", points_topic), ("odom_topic", odom_topic)) if v is not None}
+    if topics and (format or detect_format(path)) != "rosbag":
+        names = ", ".join("--" + k.replace("_", "-") for k in topics)
+        raise ParameterError(f"{names}: {path} is not a ROS bag or MCAP file")
+    return open_dataset(path, format, **topics)
 
 
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
 RUN_FLAGS = {"filter_name": "filter.name", "filters": "filter.names", "mode": "filter.mode",
              "motion": "model.motion", "seed": "filter.seed", "max_scans": "data.max_scans",
-             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers"}
+             "n_max": "filter.n_max", "no_figures": "outputs.figures", "workers": "execution.workers",
+             "dataset_format": "data.format", "align": "evaluation.align",
+             "registered_scans": "outputs.registered_scans", "voxel_size": "outputs.voxel_size",
+             "odometry": "odometry.source", "points_topic": "data.points_topic",
+             "odom_topic": "data.odom_topic"}
 
 
 def filter_list(text: str) -> list[str]:
@@ -85,16 +93,39 @@ def filter_list(text: str) -> list[str]:
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the stochastic rule.")
 @click.option("--max-scans", type=int, default=None, help="Process only the first N scans.")
+@click.option("--format", "dataset_format", default=None, metavar="NAME",
+              help="Dataset format, a registered loader: points, uos, depth, kitti (docs/datasets.md); "
+                   "default: detected from the folder's content.")
 @click.option("--n-max", type=int, default=10, show_default=True, help="RSPKF iterations N_max.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--workers", type=click.IntRange(min=0), default=None,
               help="Processes reading and extracting the next scans while the filter runs "
                    "(0: all in one process; default: one per CPU). Same results either way.")
+@click.option("--align", type=click.Choice(ALIGNMENTS), default="none", show_default=True,
+              help="Alignment of the estimate to the truth before the APE in metrics.json.")
+@click.option("--registered-scans", is_flag=True,
+              help="Also write registered_scans.ply: the scans moved by the estimated poses, voxel-averaged.")
+@click.option("--voxel-size", type=float, default=0.1, show_default=True,
+              help="Voxel edge (m) of registered_scans.ply and of the scans logged to rerun.")
+@click.option("--rerun", "rerun_spawn", is_flag=True,
+              help="Show the run live in the rerun viewer (needs the 'rerun' extra).")
+@click.option("--rerun-save", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="FILE.rrd", help="Write a rerun recording of the run to FILE.rrd.")
+@click.option("--odometry", "odometry", default="dataset", show_default=True, metavar="SOURCE",
+              help="Motion between scans: dataset (its own odometry), constant-velocity, kiss-icp, "
+                   "or a TUM/KITTI poses file (interpolated to the scan stamps or matched by index).")
+@click.option("--points-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the sensor_msgs/PointCloud2 topic (when there are several).")
+@click.option("--odom-topic", default=None, metavar="TOPIC",
+              help="ROS bags: the nav_msgs/Odometry topic or /tf (when there are several).")
 @config_options
 @click.pass_context
 def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str | None, mode: str,
-        motion: str, out: Path | None, seed: int, max_scans: int | None, n_max: int, no_figures: bool,
-        workers: int | None, config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
+        motion: str, out: Path | None, seed: int, max_scans: int | None, dataset_format: str | None,
+        n_max: int, no_figures: bool, workers: int | None, align: str, registered_scans: bool,
+        voxel_size: float, rerun_spawn: bool, rerun_save: Path | None, odometry: str,
+        points_topic: str | None, odom_topic: str | None, config_file: Path | None,
+        params: tuple[str, ...], dump_config: bool) -> None:
     """Planar-landmark SLAM on DATASET (a folder of 3DTK uos scans, or any registered format).
 
     Writes the estimated trajectory (TUM, KITTI), the plane map (JSON), metrics.json when the
@@ -111,7 +142,10 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     from click.core import ParameterSource
 
     from ..errors import ParameterError
+    from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
+    from ..pipeline.controls import apply_odometry_source
     from ..pipeline.figure_pool import figure_pool_or_none
+    from ..pipeline.ply import RegisteredScans
     from .configs import RunConfig
 
     if filters is not None and ctx.get_parameter_source("filter_name") is ParameterSource.COMMANDLINE:
@@ -120,7 +154,9 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
 
     values = {"filter_name": filter_name.lower(), "filters": filter_list(filters) if filters else [],
               "mode": mode, "motion": motion, "seed": seed, "max_scans": max_scans, "n_max": n_max,
-              "no_figures": not no_figures, "workers": workers}
+              "no_figures": not no_figures, "workers": workers, "dataset_format": dataset_format,
+              "align": align, "registered_scans": registered_scans, "voxel_size": voxel_size,
+              "odometry": odometry, "points_topic": points_topic, "odom_topic": odom_topic}
     config = resolve(RunConfig, config_file, params, given(ctx, RUN_FLAGS, values))
     if dump_config:
         click.echo(dump_text(config, "run"), nl=False)
@@ -129,19 +165,14 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
-    with contextlib.ExitStack() as stack:
-        # the figure processes start now and import matplotlib while the filter runs
-        pool = figure_pool_or_none() if config.outputs.figures else None
-        if pool is not None:
-            stack.enter_context(pool)
-        _run(config, dataset, out, pool)
-
-
-def _run(config, dataset: Path, out: Path, pool) -> None:
-    """The run of ``sigmaslam run`` after its options are checked (figures drawn by ``pool``)."""
-    from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
-
-    scans = open_scans(dataset)
+    # the figure process starts now and imports matplotlib while the filter runs
+    pool = figure_pool_or_none() if config.outputs.figures else None
+    if pool is not None:
+        ctx.call_on_close(pool.close)
+    if config.data.perturb_odometry_seed is not None and config.odometry.source != "dataset":
+        raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
+                             f"--odometry {config.odometry.source}")
+    scans = open_scans(dataset, config.data.format, config.data.points_topic, config.data.odom_topic)
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
 
@@ -152,22 +183,33 @@ def _run(config, dataset: Path, out: Path, pool) -> None:
     toml = dump_text(config, "run")
     bar, progress = _progress_bar()
     description = str(dataset)
+    outputs, align = config.outputs, config.evaluation.align
+    registered = RegisteredScans(scans, outputs.voxel_size) if outputs.registered_scans else None
+    viewer = contextlib.nullcontext(None)
+    if rerun_spawn or rerun_save is not None:
+        from ..pipeline.rerun_log import RerunLogger
+        from ..pipeline.run import dataset_ground_truth
+
+        viewer = RerunLogger(scans, spawn=rerun_spawn, save=rerun_save, voxel_size=outputs.voxel_size,
+                             ground_truth=dataset_ground_truth(scans))
     if config.filter.names:
-        with bar:
+        with bar, viewer as observer:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
                                   max_scans=max_scans, progress=progress, description=description,
-                                  workers=workers)
-        write_comparison(results, out, figures=figures, config_toml=toml, pool=pool)
+                                  workers=workers, align=align, observer=observer, motion_prior=prior)
+        write_comparison(results, out, figures=figures, config_toml=toml, registered=registered, pool=pool)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
             click.echo(constraints_line(r))
             click.echo(consistency_line(r))
     else:
-        with bar:
+        with bar, viewer as observer:
+            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
             result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
                                      max_scans=max_scans, progress=progress, description=description,
-                                     workers=workers)
-        write_run(result, out, figures=figures, config_toml=toml, pool=pool)
+                                     workers=workers, align=align, observer=observer, motion_prior=prior)
+        write_run(result, out, figures=figures, config_toml=toml, registered=registered, pool=pool)
         if result.metrics:
             m = result.metrics
             click.echo(f"{result.filter}: position error mean {m['position_error']['mean']:.3f} m, "
