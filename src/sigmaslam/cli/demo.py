@@ -75,6 +75,7 @@ def demo(out: Path, scans: int | None, seed: int, filters: str, cache: Path | No
     from ..errors import ParameterError
     from ..outputs import atomic_output_dir
     from ..pipeline import SlamSettings, run_filters, write_comparison
+    from ..pipeline.figure_pool import figure_pool_or_none
     from ..report.html import write_report
     from ..report.planar import planar_report
     from .run import _progress_bar, open_scans
@@ -93,6 +94,9 @@ def demo(out: Path, scans: int | None, seed: int, filters: str, cache: Path | No
     click.echo(f"campus: {root} ({time.perf_counter() - t0:.1f} s)")
     dataset = open_scans(root)
     settings = SlamSettings(seed=seed)
+    pool = figure_pool_or_none()  # imports matplotlib while the filters run; draws the figures
+    if pool is not None:
+        click.get_current_context().call_on_close(pool.close)
     bar, progress = _progress_bar()
     t1 = time.perf_counter()
     with bar:
@@ -100,7 +104,7 @@ def demo(out: Path, scans: int | None, seed: int, filters: str, cache: Path | No
                               description=f"synthetic campus ({root.name})")
     t_run = time.perf_counter() - t1
     with atomic_output_dir(out) as tmp:
-        write_comparison(results, tmp / "runs")
+        write_comparison(results, tmp / "runs", pool=pool)
         notes = _batch_reference(tmp / "runs", names, root)
         report = planar_report(
             tmp / "runs",
