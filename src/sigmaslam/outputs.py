@@ -45,6 +45,19 @@ def remove_stale_partials(out: Path) -> list[Path]:
     return removed
 
 
+def _fresh_dir(parent: Path, prefix: str) -> Path:
+    """Create a new, uniquely named folder ``parent/prefix…`` with the user's umask (``mkdtemp``
+    would make it ``drwx------`` whatever the umask; a result folder is meant to be shared)."""
+    for _ in range(100):
+        path = parent / f"{prefix}{os.urandom(4).hex()}"
+        try:
+            os.mkdir(path)  # mode 0o777, less the umask
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"{parent}: no free name for a temporary folder {prefix}…")
+
+
 def _marker_kind(folder: Path) -> str | None:
     try:
         first = (folder / MARKER).read_text(encoding="utf-8").split(maxsplit=1)
@@ -68,6 +81,19 @@ def check_replaceable(out: str | os.PathLike[str], kind: str = "result") -> None
     raise SigmaslamError(f"{out}: refusing to replace it: it is {what}; choose a new output folder")
 
 
+def check_writable_parent(out: str | os.PathLike[str]) -> None:
+    """Raise unless ``out`` could be created: its nearest existing ancestor must be a folder this
+    process may write into (checked before a command's work starts, so that a run does not fail
+    at its end on a path it could never write)."""
+    parent = Path(out).absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SigmaslamError(f"{parent}: is not a folder, so {out} cannot be created")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SigmaslamError(f"{parent}: not writable (Permission denied), so {out} cannot be created")
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out: str | os.PathLike[str], kind: str = "result") -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; rename it to ``out`` on success.
@@ -87,7 +113,10 @@ def atomic_output_dir(out: str | os.PathLike[str], kind: str = "result") -> Iter
     except OSError as exc:
         raise SigmaslamError(f"{parent}: cannot create output folder ({exc.strerror})") from exc
     remove_stale_partials(out)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{os.getpid()}-", dir=parent))
+    try:
+        tmp = _fresh_dir(parent, f".{out.name}.partial-{os.getpid()}-")
+    except OSError as exc:
+        raise SigmaslamError(f"{parent}: cannot write the output folder there ({exc.strerror})") from exc
     try:
         yield tmp
         (tmp / MARKER).write_text(f"{kind}\nwritten by sigmaslam; only a new {kind} replaces it\n",
@@ -168,12 +197,15 @@ def atomic_write_bytes(path: str | os.PathLike[str], chunks: Iterable[bytes]) ->
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise SigmaslamError(f"{path}: the folder {parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=parent)
+    except OSError as exc:
+        raise SigmaslamError(f"{path}: cannot write it ({exc.strerror})") from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             for chunk in chunks:
                 fh.write(chunk)
-        os.chmod(tmp, file_mode())
+        os.chmod(tmp, file_mode())  # mkstemp makes it 0600; a written file follows the umask
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

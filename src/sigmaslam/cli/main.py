@@ -2,8 +2,8 @@
 
 Each subcommand lives in a module of its own under :mod:`sigmaslam.cli`; :data:`COMMANDS` maps the
 command name to ``module:attribute``. Importing a subcommand only when it runs keeps ``--help`` and
-``--version`` fast. Every :class:`~sigmaslam.errors.SigmaslamError` becomes a one-line message and
-exit status 2.
+``--version`` fast. Every :class:`~sigmaslam.errors.SigmaslamError` and every :class:`OSError` (a
+path that cannot be read or written) becomes a one-line ``error: PATH: reason`` and exit status 2.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                   "Estimate a 2D log's control and observation noise; write a slam2d config."),
     "demo": ("sigmaslam.cli.demo", "demo",
              "Synthetic campus, all four filters, one self-contained report.html."),
-    "report": ("sigmaslam.cli.report", "report", "HTML report of a 'sigmaslam run --filters' folder."),
+    "report": ("sigmaslam.cli.report", "report",
+               "HTML report of a result folder (run, run --filters, slam2d, sim2d)."),
     "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
     "reference": ("sigmaslam.cli.reference", "reference",
                   "Batch smoothing reference (GTSAM) of a finished run."),
@@ -55,7 +56,7 @@ OUT_FOLDER_KINDS: dict[str, str] = {"run": "result", "sim2d": "result", "slam2d"
 def _check_out_first(command: click.Command, kind: str) -> click.Command:
     import functools
 
-    from ..outputs import check_replaceable
+    from ..outputs import check_replaceable, check_writable_parent
 
     if getattr(command, "_out_checked", False) or command.callback is None:
         return command
@@ -65,6 +66,7 @@ def _check_out_first(command: click.Command, kind: str) -> click.Command:
     def checked(*args, **kwargs):
         if kwargs.get("out") is not None:
             check_replaceable(kwargs["out"], kind)
+            check_writable_parent(kwargs["out"])
         return original(*args, **kwargs)
 
     command.callback = checked
@@ -97,7 +99,25 @@ class LazyGroup(click.Group):
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="sigmaslam")
 def cli() -> None:
-    """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters."""
+    """sigmaslam: feature-based SLAM with EKF, UKF, CKF and randomized sigma-point filters.
+
+    \b
+    Examples:
+      sigmaslam demo --scans 60
+      sigmaslam synth --world campus --scans 120 --out campus
+      sigmaslam run campus --filters all --out results/campus && sigmaslam report results/campus
+      python -m sigmaslam sim2d --runs 20 --out results/sim2d
+    """
+
+
+def os_error_text(exc: OSError) -> str:
+    """``PATH: reason`` of an :class:`OSError` (its file name and ``strerror``; both files of a
+    failed rename), or its message when it names no file."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return reason
+    names = [exc.filename] + ([exc.filename2] if getattr(exc, "filename2", None) else [])
+    return " -> ".join(os.fsdecode(n) for n in names) + f": {reason}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -114,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except SigmaslamError as exc:
         click.echo(f"error: {exc}", err=True)
+        return 2
+    except OSError as exc:  # a path that cannot be read or written: one line, not a traceback
+        click.echo(f"error: {os_error_text(exc)}", err=True)
         return 2
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
