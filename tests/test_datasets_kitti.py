@@ -48,7 +48,7 @@ def _sequence(tmp_path, n=4, layout="dataset", with_times=True, with_poses=True)
 def test_scans_times_and_detection(tmp_path):
     seq, scans, _ = _sequence(tmp_path)
     assert detect_format(seq) == "kitti" and detect_format(seq / "velodyne") == "kitti"
-    ds = open_dataset(seq)
+    ds = open_dataset(seq, organize=False)  # the points as the files hold them (random: no lidar grid)
     assert isinstance(ds, KittiDataset) and len(ds) == 4 and ds.name == "07" and ds.numbers == [0, 1, 2, 3]
     np.testing.assert_array_equal(ds.timestamps, [float(f"{0.1036 * k:e}") for k in range(4)])
     for k, scan in enumerate(ds):

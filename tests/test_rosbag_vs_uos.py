@@ -1,10 +1,16 @@
-"""The same scans as a uos folder and as a ROS 2 bag give the same trajectory (issue 14's acceptance:
-< 1 cm; the KITTI-folder leg joins when that reader exists).
+"""The same scans as a uos folder, a ROS 2 bag and a KITTI sequence give the same trajectory (issue
+14's acceptance: < 1 cm).
 
 The bag is written with rosbags' writer from what the uos reader read: each scan's organized grid
 as a float64 PointCloud2 (the cells the range filter dropped are NaN) and its ``.pose`` as a
 ``nav_msgs/Odometry`` at the cloud's stamp. The bag reader must then give the same points bit for
 bit, the same poses to rounding, hence the same planes and the same trajectory.
+
+The KITTI sequence (``kitti_writer``) holds the kept points of each scan as an unorganized float32
+``.bin``, the truth as camera-0 poses through a ``Tr``; its reader puts every scan back on the
+spinning lidar's range image (``datasets/range_image.py``), so on the urban world (a 16-ring
+spinning lidar) the grid must come back cell for cell and the trajectory, with the same odometry
+(the uos ``.pose`` files, given to the KITTI reader as an odometry file), must be the uos folder's.
 """
 
 from __future__ import annotations
@@ -14,11 +20,14 @@ import pytest
 
 pytest.importorskip("rosbags")
 
+from kitti_writer import write_sequence
 from rosbag_writer import SEC, BagContent, Cloud, write_bag
 from sigmaslam.cli.main import main
 from sigmaslam.datasets import UosDataset, open_dataset
 from sigmaslam.datasets.campus import generate_campus
-from sigmaslam.datasets.trajectory import read_tum, write_tum
+from sigmaslam.datasets.kitti import KittiDataset
+from sigmaslam.datasets.trajectory import read_tum, write_kitti, write_tum
+from sigmaslam.datasets.worlds import generate_world
 from sigmaslam.pipeline import run_planar_slam
 
 N_SCANS = 4
@@ -116,3 +125,35 @@ def test_perturbed_odometry_and_another_source_do_not_mix(campus, tmp_path, caps
     assert main(["run", str(campus), "--odometry", "constant-velocity",
                  "--param", "data.perturb_odometry_seed=1", "--out", str(tmp_path / "o")]) == 2
     assert "cannot be combined with --odometry constant-velocity" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- urban: uos, ROS 2 bag, KITTI
+
+URBAN_SCANS = 5
+
+
+@pytest.fixture(scope="module")
+def urban(tmp_path_factory):
+    return generate_world("urban", tmp_path_factory.mktemp("urban") / "urban", n_scans=URBAN_SCANS, seed=3,
+                          workers=1)
+
+
+def test_urban_scans_as_uos_ros2_bag_and_kitti_give_the_same_trajectory(urban, tmp_path):
+    uos = UosDataset(urban)
+    bag = open_dataset(as_bag(uos, tmp_path / "urban_bag"))
+    seq = write_sequence(tmp_path / "07", uos, uos.ground_truth, 0.1 * np.arange(URBAN_SCANS))
+    write_kitti(tmp_path / "odometry.txt", uos.odometry_poses)
+    kitti = KittiDataset(seq, odometry=tmp_path / "odometry.txt")
+    np.testing.assert_allclose(kitti.odometry_poses, uos.odometry_poses, rtol=0,
+                               atol=tolerance(uos.odometry_poses))
+    np.testing.assert_allclose(kitti.ground_truth, uos.ground_truth, rtol=0, atol=tolerance(uos.ground_truth))
+    for a, c in zip(uos, kitti):  # the range image: the uos grid, cell for cell, points to float32
+        assert c.grid_shape == a.grid_shape == (1800, 16)
+        np.testing.assert_array_equal(c.valid, a.valid)
+        np.testing.assert_array_equal(c.points, a.points.astype(np.float32).astype(float))
+    runs = [run_planar_slam(ds, "rspkf", workers=0) for ds in (uos, bag, kitti)]
+    for other in runs[1:]:
+        assert len(other.poses) == URBAN_SCANS
+        assert other.timings["n_planes"].tolist() == runs[0].timings["n_planes"].tolist()  # the same planes
+        gap = np.linalg.norm(other.poses[:, :3, 3] - runs[0].poses[:, :3, 3], axis=1).max()
+        assert gap < 0.01, gap  # kd-tree neighbourhoods on the KITTI clouds (organize=False): 1.9 cm

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ..choices import ALIGNMENTS, ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
+from ..datasets.range_image import SpinningLidar
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
 from ..pipeline.controls import OdometrySettings
@@ -178,10 +179,43 @@ class RunDataSettings:
     """ROS bags: the ``nav_msgs/Odometry`` topic or ``/tf``, needed when there are several
     (``--odom-topic``)."""
 
+    organize: Literal["auto", "spinning", "none"] = "auto"
+    """Put unorganized clouds on their spinning-lidar range image (rows = azimuth bins, columns =
+    rings) so that planes are extracted on grid windows: ``auto``: KITTI scans always, ``points``
+    and ``rosbag`` clouds when a ``lidar_*`` key is set; ``spinning``: every unorganized cloud of
+    those three formats; ``none``: never (kd-tree neighbourhoods)."""
+    lidar_rings: int | None = None
+    """The lidar's number of rings (beams); none: as many as the scan's elevations form clusters
+    (with ``lidar_fov``: evenly spaced rings)."""
+    lidar_fov: tuple[float, float] | None = None
+    """``[lowest, highest]`` ring elevation in degrees, with ``lidar_rings`` evenly spaced rings
+    (a VLP-16: 16 and ``[-15, 15]``); none: estimated from each scan."""
+    lidar_elevations: tuple[float, ...] | None = None
+    """Every ring's elevation in degrees (uneven lidars such as the HDL-64E); overrides
+    ``lidar_rings`` and ``lidar_fov``; none: estimated from each scan."""
+    lidar_columns: int | None = None
+    """Azimuth bins per turn (e.g. 1800 for 0.2° steps); none: 2π over the median azimuth step
+    between neighbouring points of a ring."""
+
     def __post_init__(self) -> None:
         if self.max_scans is not None and self.max_scans < 1:
             raise ParameterError("--max-scans must be at least 1")
         _at_least(self.perturb_odometry_seed, 0, "perturb_odometry_seed")
+        self.lidar()  # checks the lidar_* keys
+        if self.organize == "none" and self.lidar() is not None:
+            raise ParameterError("data.organize = 'none' leaves the clouds unorganized: the "
+                                 "data.lidar_* keys would have no effect")
+
+    def lidar(self) -> SpinningLidar | None:
+        """The :class:`~sigmaslam.datasets.range_image.SpinningLidar` of the ``lidar_*`` keys
+        (``None`` when none is set)."""
+        if (self.lidar_rings, self.lidar_fov, self.lidar_elevations, self.lidar_columns) == (None,) * 4:
+            return None
+        try:
+            return SpinningLidar(rings=self.lidar_rings, fov_deg=self.lidar_fov,
+                                 elevations_deg=self.lidar_elevations, columns=self.lidar_columns)
+        except ParameterError as exc:
+            raise ParameterError(f"data.lidar_*: {exc}") from None
 
 
 @dataclass

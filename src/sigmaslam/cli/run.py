@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ..choices import ALIGNMENTS, MODES, MOTIONS
 from .config_options import config_options, dump_text, given, resolve
+
+if TYPE_CHECKING:
+    from ..datasets.range_image import SpinningLidar
 
 FILTER_CHOICES = ["rspkf", "ukf", "ckf", "ekf"]
 
@@ -35,20 +39,36 @@ def _progress_bar():
     return bar, progress
 
 
+#: the loaders that can put unorganized clouds on a spinning-lidar range image
+ORGANIZING_FORMATS = ("kitti", "points", "rosbag")
+
+
 def open_scans(path: Path, format: str | None = None, points_topic: str | None = None,
-               odom_topic: str | None = None):
+               odom_topic: str | None = None, organize: str = "auto",
+               lidar: SpinningLidar | None = None):
     """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one.
 
-    ``points_topic`` and ``odom_topic`` are for ROS bags (``--points-topic``, ``--odom-topic``).
+    ``points_topic`` and ``odom_topic`` are for ROS bags (``--points-topic``, ``--odom-topic``);
+    ``organize`` and ``lidar`` (a :class:`~sigmaslam.datasets.range_image.SpinningLidar`) are
+    ``data.organize`` and the ``data.lidar_*`` keys.
     """
+    from ..datasets.range_image import SpinningLidar
     from ..datasets.registry import detect_format, open_dataset
     from ..errors import ParameterError
 
-    topics = {k: v for k, v in (("points_topic", points_topic), ("odom_topic", odom_topic)) if v is not None}
-    if topics and (format or detect_format(path)) != "rosbag":
-        names = ", ".join("--" + k.replace("_", "-") for k in topics)
+    name = format or detect_format(path)
+    options = {k: v for k, v in (("points_topic", points_topic), ("odom_topic", odom_topic)) if v is not None}
+    if options and name != "rosbag":
+        names = ", ".join("--" + k.replace("_", "-") for k in options)
         raise ParameterError(f"{names}: {path} is not a ROS bag or MCAP file")
-    return open_dataset(path, format, **topics)
+    if (organize != "auto" or lidar is not None) and name not in ORGANIZING_FORMATS:
+        raise ParameterError(f"data.organize, data.lidar_*: {path} is a {name} dataset; only "
+                             f"{', '.join(ORGANIZING_FORMATS)} clouds are put on a range image")
+    if name == "kitti":
+        options.update(organize=organize != "none", lidar=lidar)
+    elif name in ORGANIZING_FORMATS and (organize == "spinning" or lidar is not None):
+        options["lidar"] = lidar if lidar is not None else SpinningLidar()
+    return open_dataset(path, format, **options)
 
 
 #: click parameter -> configuration key (docs/configuration.md); a flag given wins over the config
@@ -150,7 +170,8 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
 
         raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
                              f"--odometry {config.odometry.source}")
-    scans = open_scans(dataset, config.data.format, config.data.points_topic, config.data.odom_topic)
+    scans = open_scans(dataset, config.data.format, config.data.points_topic, config.data.odom_topic,
+                       config.data.organize, config.data.lidar())
     if config.data.perturb_odometry_seed is not None:
         from ..datasets.perturbed import PerturbedOdometry
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
@@ -46,13 +47,18 @@ def _floats(text: str | None, name: str) -> tuple[float, ...] | None:
 @click.option("--robot", type=int, default=None, help="robot number (1-5) when LOG is an MRCLAM folder")
 @click.option("--align", type=click.Choice(ALIGNMENTS), default=None,
               help="alignment of the estimate to the truth before the APE: none, se3, sim3  [none]")
+@click.option("--rerun", "rerun_spawn", is_flag=True,
+              help="show the run live in the rerun viewer (needs the 'rerun' extra)")
+@click.option("--rerun-save", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="FILE.rrd", help="write a rerun recording of the run to FILE.rrd")
 @config_options
 @click.pass_context
 def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, association: str | None,
            mode: str | None, control_noise: str | None, observation_noise: str | None,
            initial_noise: str | None, wheelbase: float | None, max_dt: float | None, seed: int | None,
            out: Path | None, no_figures: bool, robot: int | None, align: str | None,
-           config_file: Path | None, params: tuple[str, ...], dump_config: bool) -> None:
+           rerun_spawn: bool, rerun_save: Path | None, config_file: Path | None, params: tuple[str, ...],
+           dump_config: bool) -> None:
     """Run SLAM on the 2D log LOG and write trajectory, map, metrics, figures and config.toml.
 
     Settings: defaults < --config (TOML, docs/configuration.md; the older flat layout of keys such
@@ -91,10 +97,16 @@ def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, associatio
     columns = (TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.completed}/{task.total}"),
                TimeRemainingColumn())
-    with Progress(*columns, transient=True, console=Console(stderr=True)) as bar:
+    viewer = contextlib.nullcontext(None)
+    if rerun_spawn or rerun_save is not None:
+        from ..pipeline.rerun_slam2d import Slam2DRerunLogger
+
+        viewer = Slam2DRerunLogger(data, settings.filter, spawn=rerun_spawn, save=rerun_save)
+    with Progress(*columns, transient=True, console=Console(stderr=True)) as bar, viewer as observer:
         task = bar.add_task(f"slam2d {settings.filter}", total=None)
         result = run_slam2d(data, settings, progress=lambda done, total: bar.update(task, completed=done,
-                                                                                      total=total))
+                                                                                      total=total),
+                            observer=observer)
     metrics = evaluate_slam2d(data, result, config.evaluation.align)
     folder = write_slam2d_outputs(out, data, result, metrics, figures=config.outputs.figures,
                                   config_toml=dump_text(config, "slam2d"))

@@ -16,6 +16,11 @@ scan k seen from the Velodyne at scan 0). The layout has no odometry: initial po
 identity (``data.perturb_odometry_seed`` of ``sigmaslam run`` makes odometry from the truth).
 A folder of ``.bin`` files given directly is read the same way, with ``calib.txt``,
 ``times.txt`` and ``poses.txt`` looked for beside the files and in the folder above.
+
+A ``.bin`` scan is an unorganized cloud; every scan is put on its spinning-lidar range image
+(:mod:`.range_image`: rows = azimuth bins, columns = rings) so that the plane extractor works on
+grid windows, with the ring elevations and the azimuth step estimated from the scan unless a
+:class:`~.range_image.SpinningLidar` gives them (``organize=False``: the cloud as it is).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from .base import ScanDataset, check_range_limits, range_mask
+from .range_image import SpinningLidar, organize_scan
 from .scan import Scan
 from .stamps import order_by_name_time
 from .text import read_numeric_table, read_text
@@ -108,6 +114,9 @@ class KittiDataset(ScanDataset):
         poses: the camera-0 ground truth (default ``poses.txt`` of the sequence, else KITTI's
             ``../../poses/NN.txt``).
         odometry: initial poses in the Velodyne frame (TUM or KITTI); default: identities.
+        organize: put each scan on its range image (:func:`~.range_image.organize_scan`).
+        lidar: what is known of the lidar (rings, elevations, azimuth bins); default: all
+            estimated from each scan.
 
     Attributes:
         timestamps: ``(N,)`` scan times from ``times.txt`` (the scan numbers without it).
@@ -116,7 +125,8 @@ class KittiDataset(ScanDataset):
 
     def __init__(self, folder: str | os.PathLike[str], min_range: float = 0.0, max_range: float = np.inf,
                  calib: str | os.PathLike[str] | None = None, poses: str | os.PathLike[str] | None = None,
-                 odometry: str | os.PathLike[str] | None = None):
+                 odometry: str | os.PathLike[str] | None = None, organize: bool = True,
+                 lidar: SpinningLidar | None = None):
         root = Path(folder)
         scans = scan_folder(root)
         if scans is None:
@@ -139,6 +149,7 @@ class KittiDataset(ScanDataset):
         self._poses_path = Path(poses) if poses is not None else (
             _first(search, "poses.txt") or _first([official], f"{name}.txt"))
         self._odometry_path = Path(odometry) if odometry is not None else None
+        self.organize, self.lidar = bool(organize), lidar
         for given, path in ((calib, self._calib_path), (poses, self._poses_path),
                             (odometry, self._odometry_path)):
             if given is not None and not path.is_file():
@@ -180,9 +191,10 @@ class KittiDataset(ScanDataset):
     def load(self, i: int) -> Scan:
         xyz, reflectance = read_velodyne_bin(self._paths[i])
         keep = range_mask(xyz, self.min_range, self.max_range)
-        return Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self.odometry_poses[i],
+        scan = Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self.odometry_poses[i],
                     timestamp=float(self.timestamps[i]), source=str(self._paths[i]),
                     extra={"intensity": reflectance[keep]})
+        return organize_scan(scan, self.lidar) if self.organize else scan
 
     @cached_property
     def odometry_poses(self) -> Array:

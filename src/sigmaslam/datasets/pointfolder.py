@@ -7,7 +7,8 @@ Initial poses come from ``poses.txt`` (TUM or KITTI; the identity for every scan
 ground truth from ``groundtruth.txt``; both are matched to the scans by
 :func:`~.stamps.poses_for_scans` (by time for time-named scans and a TUM file, else by scan
 number or order). Points are in metres in the sensor's right-handed frame, as those formats
-usually are.
+usually are. Given a :class:`~.range_image.SpinningLidar`, unorganized clouds are put on their
+spinning-lidar range image (:func:`~.range_image.organize_scan`); organized ones stay as they are.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from numpy.typing import NDArray
 from ..errors import InputError, ParameterError
 from .base import ScanDataset, check_range_limits
 from .pointfiles import POINT_SUFFIXES, read_point_file
+from .range_image import SpinningLidar, organize_scan
 from .scan import Scan
 from .stamps import TIMED_KINDS, StampedFile, order_by_name_time, poses_for_scans
 
@@ -49,6 +51,8 @@ class PointFolderDataset(ScanDataset):
         ground_truth: the ground-truth file (default ``groundtruth.txt`` in the folder, if present).
         tolerance: for time-named scans and a TUM poses or ground-truth file, the largest time
             difference (s) between a scan and the pose it takes.
+        lidar: the clouds come from this spinning lidar: unorganized ones are organized (opt-in;
+            ``None``: they stay unorganized and the extractor uses kd-tree neighbourhoods).
 
     Attributes:
         naming: how the file names were read (:mod:`.stamps`: ``iso``, ``seconds``,
@@ -58,7 +62,8 @@ class PointFolderDataset(ScanDataset):
 
     def __init__(self, folder: str | os.PathLike[str], min_range: float = 0.0, max_range: float = np.inf,
                  poses: str | os.PathLike[str] | None = None,
-                 ground_truth: str | os.PathLike[str] | None = None, tolerance: float = DEFAULT_TOLERANCE):
+                 ground_truth: str | os.PathLike[str] | None = None, tolerance: float = DEFAULT_TOLERANCE,
+                 lidar: SpinningLidar | None = None):
         root = Path(folder)
         if root.is_file():
             naming, files = order_by_name_time([root])
@@ -75,6 +80,7 @@ class PointFolderDataset(ScanDataset):
             raise ParameterError(f"tolerance must be >= 0 s, got {tolerance}")
         self.min_range, self.max_range = float(min_range), float(max_range)
         self.naming, self.tolerance = naming, float(tolerance)
+        self.lidar = lidar
         self.timestamps = np.array([f.time for f in files], dtype=float)
         self._paths = [f.path for f in files]
         self._poses_path = Path(poses) if poses is not None else base / POSES_FILE
@@ -86,9 +92,10 @@ class PointFolderDataset(ScanDataset):
     def load(self, i: int) -> Scan:
         pts = read_point_file(self._paths[i], self.min_range, self.max_range)
         extra = {} if pts.reflectance is None else {"intensity": pts.reflectance}
-        return Scan(index=self.numbers[i], points=pts.points, odometry_pose=self.odometry_poses[i],
+        scan = Scan(index=self.numbers[i], points=pts.points, odometry_pose=self.odometry_poses[i],
                     grid_shape=pts.grid_shape, valid=pts.valid, timestamp=float(self.timestamps[i]),
                     source=str(self._paths[i]), extra=extra)
+        return scan if self.lidar is None else organize_scan(scan, self.lidar)
 
     @cached_property
     def odometry_poses(self) -> Array:

@@ -5,7 +5,9 @@ Read through the optional ``rosbags`` package (pure Python, extra ``ros``). The 
 whatever their datatype, offset, ``point_step``, ``row_step`` and byte order (``is_bigendian``),
 NaN and out-of-range points are dropped, and a cloud with ``height > 1`` keeps its organized grid
 (``grid_shape = (height, width)`` with the mask of the kept cells). A field ``intensity`` becomes
-``scan.extra["intensity"]``. Points stay in the cloud's frame (ROS frames are right-handed, x
+``scan.extra["intensity"]``. Given a :class:`~.range_image.SpinningLidar`, clouds of height 1
+(unorganized) are put on their spinning-lidar range image (:func:`~.range_image.organize_scan`).
+Points stay in the cloud's frame (ROS frames are right-handed, x
 forward, y left, z up: sigmaslam's), in metres.
 
 The odometry pose of each scan is the pose of the cloud's frame at the cloud's header stamp, from
@@ -46,6 +48,7 @@ from ..errors import InputError, require
 from ..geometry import make_pose, quaternion_to_matrix
 from .base import ScanDataset, check_range_limits, range_mask
 from .interpolation import interpolate_poses
+from .range_image import SpinningLidar, organize_scan
 from .scan import Scan
 
 Array = NDArray[np.float64]
@@ -210,6 +213,7 @@ class RosbagDataset(ScanDataset):
         points_topic: the ``PointCloud2`` topic (needed when the bag has several).
         odom_topic: an ``Odometry`` topic or ``/tf`` (needed when the bag has several odometry
             topics; ``/tf`` is used when it is the only source).
+        lidar: the clouds come from this spinning lidar: unorganized ones are organized (opt-in).
 
     Attributes:
         points_topic, odom_topic: the topics read (``odom_topic`` None: no odometry).
@@ -219,7 +223,8 @@ class RosbagDataset(ScanDataset):
     """
 
     def __init__(self, path: str | os.PathLike[str], min_range: float = 0.0, max_range: float = np.inf,
-                 points_topic: str | None = None, odom_topic: str | None = None):
+                 points_topic: str | None = None, odom_topic: str | None = None,
+                 lidar: SpinningLidar | None = None):
         root = Path(path)
         if not root.exists():
             raise InputError(root, "no such file or folder")
@@ -227,6 +232,7 @@ class RosbagDataset(ScanDataset):
         name = root.stem if root.is_file() else root.resolve().name
         super().__init__(root, name, [])
         self.min_range, self.max_range = float(min_range), float(max_range)
+        self.lidar = lidar
         self._reader: Any = None
         self._reader_pid = 0
         highlevel = _rosbags_highlevel()
@@ -402,10 +408,11 @@ class RosbagDataset(ScanDataset):
         extra = {}
         if "intensity" in fields:
             extra["intensity"] = fields["intensity"].reshape(-1)[keep]
-        return Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self._poses[i].copy(),
+        scan = Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self._poses[i].copy(),
                     grid_shape=(int(msg.height), int(msg.width)) if organized else None,
                     valid=keep if organized else None, timestamp=float(self.timestamps[i]),
                     source=where, extra=extra)
+        return scan if self.lidar is None else organize_scan(scan, self.lidar)
 
     @property
     def timestamps(self) -> Array:

@@ -228,10 +228,13 @@ def _initial_pose(log: Log2D) -> Array:
 
 
 def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
-               progress: Callable[[int, int], None] | None = None) -> Slam2DResult:
+               progress: Callable[[int, int], None] | None = None,
+               observer: Callable[[int, float, SlamState], None] | None = None) -> Slam2DResult:
     """Replay ``log`` through the SLAM step (see the module docstring); no file I/O.
 
-    ``progress(done, total)`` is called after each time stamp when given.
+    ``progress(done, total)`` is called after each time stamp when given, and
+    ``observer(k, t, state)`` (e.g. the rerun logger, :mod:`.rerun_slam2d`) after the k-th time
+    stamp ``t`` with the filter's state; it must only read the state.
     """
     s = resolve_settings(log, settings or Slam2DSettings())
     rng = np.random.default_rng(s.seed)
@@ -303,6 +306,8 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
         nv = state.vehicle_size
         poses[k] = state.x[:nv]
         covs[k] = state.P[:nv, :nv]
+        if observer is not None:
+            observer(k, t, state)
         if progress is not None:
             progress(k + 1, times.size)
     runtime = time.perf_counter() - started
