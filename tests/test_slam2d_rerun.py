@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from sigmaslam.cli.main import main
+from sigmaslam.datasets.log2d import read_log2d
 from sigmaslam.pipeline.rerun_slam2d import covariance_ellipses
+from sigmaslam.pipeline.slam2d import Slam2DSettings, run_slam2d
 
 EXAMPLE = resources.files("sigmaslam") / "data" / "example2d.log"
 
@@ -24,6 +26,24 @@ def test_ellipses_are_the_k_sigma_curves():
     d = poly - c[:, None, :]
     m = np.einsum("mni,mij,mnj->mn", d, np.linalg.inv(P), d)  # every vertex: dᵀP⁻¹d = k²
     np.testing.assert_allclose(m, 4.0, rtol=1e-10)
+
+
+def test_the_observer_sees_every_stamp_and_changes_nothing(tmp_path):
+    log = tmp_path / "example2d.log"
+    log.write_text("".join(EXAMPLE.read_text(encoding="utf-8").splitlines(keepends=True)[:200]))
+    data = read_log2d(log)
+    seen = []
+
+    def observer(k, t, state):
+        seen.append((k, t, state.x[:3].copy()))
+        state.x[:3].sum()  # reading only
+
+    plain = run_slam2d(data, Slam2DSettings(filter="ckf"))
+    observed = run_slam2d(data, Slam2DSettings(filter="ckf"), observer=observer)
+    np.testing.assert_array_equal(observed.poses, plain.poses)
+    assert [k for k, _, _ in seen] == list(range(plain.times.size))
+    np.testing.assert_array_equal([t for _, t, _ in seen], plain.times)
+    np.testing.assert_array_equal(np.array([x for _, _, x in seen]), plain.poses)
 
 
 def test_slam2d_recording_of_the_example_log_reads_back(tmp_path):
