@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ..choices import ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
+from ..datasets.sensor import SensorSettings
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
 from ..pipeline.planar import NoiseSettings, SlamSettings
@@ -169,6 +170,7 @@ class RunConfig:
     association: PlanarAssociationSettings = field(default_factory=PlanarAssociationSettings)
     map: RunMapSettings = field(default_factory=RunMapSettings)
     extraction: ExtractionSettings = field(default_factory=ExtractionSettings)
+    sensor: SensorSettings = field(default_factory=SensorSettings)
     data: RunDataSettings = field(default_factory=RunDataSettings)
     execution: RunExecutionSettings = field(default_factory=RunExecutionSettings)
     outputs: OutputSettings = field(default_factory=OutputSettings)
@@ -185,10 +187,11 @@ class RunConfig:
                             noise=dataclasses.replace(self.noise), association=self.association.gates())
 
     def extractor(self) -> Callable:
-        """The plane extractor with the ``[extraction]`` settings: ``scan -> list[PlaneFeature]``."""
+        """The plane extractor with the ``[extraction]`` settings and the ``[sensor]`` noise model:
+        ``scan -> list[PlaneFeature]``."""
         from ..features.extract import PlaneExtractor
 
-        return PlaneExtractor(self.extraction).extract
+        return PlaneExtractor(self.extraction, self.sensor.resolve, self.sensor.flatness_probability).extract
 
 
 # --------------------------------------------------------------------------- slam2d

@@ -30,6 +30,11 @@ Two layouts are recognised (:func:`detect_layout`):
   ``depth_scale = 1000`` (millimetres). These poses are the source's reference poses, used as the
   initial (odometry) poses; ``poses_as_truth=True`` also offers them as ground truth.
 
+Every scan carries the sensor's point noise model
+(:class:`~sigmaslam.datasets.sensor.DepthCameraNoise`: ``σ_z = k z²`` with Khoshelham & Elberink's
+``k``, half a pixel across the image, the folder's focal lengths), from which the plane extractor
+computes each plane's covariance.
+
 An optional ``camera.json`` in the folder (``{"fx": .., "fy": .., "cx": .., "cy": ..,
 "depth_scale": ..}``, any subset) overrides the layout's defaults; constructor arguments override
 both.
@@ -54,6 +59,7 @@ from ..errors import InputError, ParameterError
 from ..geometry import make_pose
 from .base import ScanDataset, check_range_limits
 from .scan import Scan
+from .sensor import DEPTH_PIXEL_SIGMA, KINECT_DEPTH_K, DepthCameraNoise
 from .text import read_numeric_table, read_text
 from .trajectory import read_tum, tum_rows_to_poses
 
@@ -350,6 +356,8 @@ class DepthFolderDataset(ScanDataset):
         self.intrinsics = replace(intr, **given)
         self.intrinsics.check(str(root))
         self.n_unmatched = 0
+        intr = self.intrinsics
+        self.sensor = DepthCameraNoise(KINECT_DEPTH_K, DEPTH_PIXEL_SIGMA, intr.fx, intr.fy)
         if layout == "tum":
             self._init_tum(root, tolerance)
         else:
@@ -417,7 +425,7 @@ class DepthFolderDataset(ScanDataset):
         return Scan(index=self.numbers[i], points=pts, odometry_pose=self._odometry[i].copy(),
                     grid_shape=(int(raw.shape[0]), int(raw.shape[1])), valid=valid,
                     timestamp=float(self._times[i]), source=str(self._paths[i]),
-                    extra={"intrinsics": asdict(self.intrinsics)})
+                    extra={"intrinsics": asdict(self.intrinsics)}, sensor=self.sensor)
 
     @cached_property
     def odometry_poses(self) -> Array:

@@ -33,11 +33,12 @@ from numpy.typing import NDArray
 
 from .depth import CAMERA_TO_RH
 from .raycast import Scene, cast_rays
+from .sensor import KINECT_DEPTH_K
 
 Array = NDArray[np.float64]
 
 #: Khoshelham & Elberink (2012): m/(f b) = 2.85e-5 /cm times σ_d' = 0.5 px, converted to 1/m
-KINECT_DEPTH_NOISE = 2.85e-5 * 0.5 * 100.0
+KINECT_DEPTH_NOISE = KINECT_DEPTH_K
 
 
 @dataclass(frozen=True)

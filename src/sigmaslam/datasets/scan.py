@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .sensor import DepthCameraNoise, LidarNoise
+
 
 @dataclass
 class Scan:
@@ -25,6 +27,9 @@ class Scan:
             unorganized.
         timestamp: seconds, or the index when the format has no time.
         source: where it came from (file path), for error messages and reports.
+        sensor: the point noise model of the sensor that recorded it
+            (:class:`~sigmaslam.datasets.sensor.LidarNoise` or
+            :class:`~sigmaslam.datasets.sensor.DepthCameraNoise`), None when the dataset does not say.
     """
 
     index: int
@@ -35,3 +40,4 @@ class Scan:
     timestamp: float = 0.0
     source: str = ""
     extra: dict = field(default_factory=dict)
+    sensor: LidarNoise | DepthCameraNoise | None = None

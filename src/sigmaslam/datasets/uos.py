@@ -31,6 +31,7 @@ from ..geometry import UOS_TO_RH, make_pose, matrix_to_xyz_euler, xyz_euler_to_m
 from .base import ScanDataset, ScanPoints, check_range_limits, range_mask
 from .grid import detect_grid
 from .scan import Scan
+from .sensor import SensorNoise, sensor_from_world_json
 from .text import format_exact, format_fixed, read_numeric_table
 from .trajectory import scan_ground_truth
 
@@ -44,6 +45,8 @@ MIN_RANGE = 0.5
 MAX_RANGE = 32.7
 #: file names beside the scans
 METADATA_FILE = "metadata.json"
+#: a synthetic world's description (true planes, the sensor model) beside its scans
+WORLD_FILE = "world.json"
 GROUND_TRUTH_FILE = "groundtruth.txt"
 
 _SCAN_NAME = re.compile(r"^scan(\d+)\.3d$")
@@ -221,6 +224,19 @@ def find_scans(folder: str | os.PathLike[str]) -> list[tuple[int, Path]]:
     return found
 
 
+def _declared_sensor(folder: Path) -> SensorNoise | None:
+    """The sensor noise model a synthetic world's ``world.json`` declares (``"scanner"``), else None
+    (a real uos folder does not say which laser recorded it)."""
+    path = folder / WORLD_FILE
+    if not path.is_file():
+        return None
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"cannot read the world description ({exc})") from exc
+    return sensor_from_world_json(info.get("scanner")) if isinstance(info, dict) else None
+
+
 class UosDataset(ScanDataset):
     """A folder of uos scans, streamed one :class:`Scan` at a time.
 
@@ -274,6 +290,7 @@ class UosDataset(ScanDataset):
             if not pose.is_file():
                 raise InputError(pose, f"missing pose file for {p3d.name} (every scanNNN.3d needs its "
                                        f"scanNNN.pose)")
+        self.sensor = _declared_sensor(folder_path)
         gt = Path(ground_truth)
         self._ground_truth_path = gt if gt.is_absolute() else folder_path / gt
 
@@ -288,7 +305,7 @@ class UosDataset(ScanDataset):
             extra["final_pose"] = read_frames(frames)[0][-1]
         return Scan(index=self.numbers[i], points=pts.points, odometry_pose=read_pose(self._pose_paths[i]),
                     grid_shape=pts.grid_shape, valid=pts.valid, timestamp=float(self.numbers[i]),
-                    source=str(path), extra=extra)
+                    source=str(path), extra=extra, sensor=self.sensor)
 
     @cached_property
     def odometry_poses(self) -> Array:

@@ -41,11 +41,13 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from ..datasets.scan import Scan
+from ..datasets.sensor import SensorNoise
 from ..errors import ParameterError
 from .fit import (
     PlaneFit,
     fit_plane,
     fit_planes_labelled,
+    fit_planes_weighted,
     normal_noise_variance,
     orient_toward_origin,
     plane_covariance,
@@ -767,11 +769,15 @@ def bending(points: Array, fit: PlaneFit, m: int) -> float:
 
 def segment_features(
     points: Array, labels: IntArray, noise: RangeNoise, params: ExtractionSettings,
-    fits: PlaneFit | None = None,
+    fits: PlaneFit | None = None, sensor: SensorNoise | None = None, flatness_probability: float = 0.999,
 ) -> list[PlaneFeature]:
     """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest.
 
     ``fits``: the segments' :func:`~sigmaslam.features.fit.fit_planes_labelled` when already known.
+    ``sensor``: the point noise model; with one, each kept plane's ``(n, d)`` and covariance are the
+    weighted fit of :func:`~sigmaslam.features.fit.fit_planes_weighted` with every point's variance
+    along the plane's normal (the flatness test at ``flatness_probability``); the extents (centroid,
+    scatter, hull) stay those of the plain fit.
     """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
@@ -794,6 +800,10 @@ def segment_features(
     else:
         sigma2 = noise.of_segments(labels, fits.normal) ** 2
     cov = plane_covariance(fits, sigma2)
+    normal, offset, scale = fits.normal, fits.d, np.full(n_labels, np.nan)
+    if sensor is not None:
+        weighted = _sensor_planes(points, labels, fits, sensor, flatness_probability)
+        normal, offset, cov, scale = weighted.normal, weighted.d, weighted.covariance, weighted.noise_scale
     features: list[PlaneFeature] = []
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
@@ -802,12 +812,28 @@ def segment_features(
         if area < params.min_area or is_bent(pts, fits, m, seg_sigma[m], params):
             continue
         features.append(PlaneFeature(
-            normal=fits.normal[m].copy(), d=float(fits.d[m]), covariance=cov[m],
+            normal=normal[m].copy(), d=float(offset[m]), covariance=cov[m],
             centroid=fits.centroid[m].copy(), scatter=fits.scatter[m] / n[m], hull=hull,
             n_points=int(fits.n_points[m]), rms=float(fits.rms[m]), point_indices=idx.astype(np.int64),
-            area=area,
+            area=area, noise_scale=float(scale[m]),
         ))
     return features
+
+
+#: smallest point standard deviation along a normal used as a weight (m): a lidar beam that grazes
+#: a surface exactly has σ_n = 0 in the model without beam-angle noise
+MIN_POINT_SIGMA = 1e-4
+
+
+def _sensor_planes(points: Array, labels: IntArray, fits: PlaneFit, sensor: SensorNoise,
+                   flatness_probability: float):
+    """:func:`~sigmaslam.features.fit.fit_planes_weighted` of the segments with each point's noise
+    variance along its segment's (plain-fit) normal from the sensor model."""
+    pos = np.flatnonzero(labels >= 0)
+    sigma2 = np.ones(len(points))
+    sigma2[pos] = np.maximum(sensor.normal_variance(points[pos], np.take(fits.normal, labels[pos], axis=0)),
+                             MIN_POINT_SIGMA**2)
+    return fit_planes_weighted(points, labels, len(fits), sigma2, flatness_probability)
 
 
 # --- the extractor --------------------------------------------------------------------------------
@@ -817,12 +843,15 @@ def extract_planes(
     grid_shape: tuple[int, int] | None = None,
     valid: ArrayLike | None = None,
     params: ExtractionSettings | None = None,
+    sensor: SensorNoise | None = None,
+    flatness_probability: float = 0.999,
 ) -> list[PlaneFeature]:
     """Planar segments of a point cloud in the sensor frame (sensor at the origin), largest first.
 
     ``grid_shape`` (and ``valid``, the mask of grid cells that hold a point, as in
     :class:`~sigmaslam.datasets.scan.Scan`) switch to the organized path; otherwise neighbourhoods
-    come from a kd-tree.
+    come from a kd-tree. ``sensor``: the point noise model the planes' covariances are computed from
+    (:func:`segment_features`); None: from the range noise or the fit residuals as before.
     """
     params = params or ExtractionSettings()
     p = np.ascontiguousarray(np.asarray(points, dtype=float))
@@ -870,15 +899,27 @@ def extract_planes(
     labels = attach_neighbours(p, neighbours, labels, noise, params, fits)  # step 5
     labels, fits = _merge(p, labels, noise, params)                         # step 6
     labels, fits = _trim(p, labels, noise, params, fits=fits)               # step 7
-    return segment_features(p, labels, noise, params, fits)                 # steps 7-8
+    return segment_features(p, labels, noise, params, fits, sensor, flatness_probability)  # steps 7-8
 
 
 class PlaneExtractor:
-    """``PlaneExtractor(params).extract(scan)``: the planes of one :class:`Scan` (sensor frame)."""
+    """``PlaneExtractor(params).extract(scan)``: the planes of one :class:`Scan` (sensor frame).
 
-    def __init__(self, params: ExtractionSettings | None = None):
+    ``sensor``: a function ``(declared model or None) -> model or None`` choosing the point noise
+    model from the one the scan declares (``Scan.sensor``), e.g.
+    :meth:`~sigmaslam.datasets.sensor.SensorSettings.resolve`; None: use the declared one.
+    """
+
+    def __init__(self, params: ExtractionSettings | None = None,
+                 sensor: Callable[[SensorNoise | None], SensorNoise | None] | None = None,
+                 flatness_probability: float = 0.999):
         self.params = params or ExtractionSettings()
+        self.sensor = sensor
+        self.flatness_probability = flatness_probability
 
     def extract(self, scan: Scan) -> list[PlaneFeature]:
         """Planar segments of ``scan``, using its organized grid when it has one."""
-        return extract_planes(scan.points, scan.grid_shape, scan.valid, self.params)
+        declared = getattr(scan, "sensor", None)
+        model = declared if self.sensor is None else self.sensor(declared)
+        return extract_planes(scan.points, scan.grid_shape, scan.valid, self.params, model,
+                              self.flatness_probability)

@@ -12,6 +12,21 @@ noise of variance ``σ²`` along the normal, to first order
 which is the measurement noise of the paper's plane observation ``z = [n, d]`` (eq 31). The 4×4
 matrix has rank 3; downstream code must use a tangent parameterization or a robust square root.
 
+With a sensor noise model each point has its own variance along the normal,
+``σ_i² = nᵀ Σ_{p_i} n`` (:mod:`sigmaslam.datasets.sensor`), and :func:`fit_planes_weighted` fits the
+weighted total-least-squares plane: with weights ``w_i = 1/σ_i²``, the weighted centroid
+``c = Σ w_i p_i / W`` (``W = Σ w_i``) and weighted scatter ``S_w = Σ w_i (p_i − c)(p_i − c)ᵀ``,
+eigenpairs ``μ0 ≤ μ1 ≤ μ2``, ``n = e0`` and ``d = −nᵀc``. Its information matrix in the minimal
+coordinates (tilts along e1, e2 and the offset at c) is ``Σ w_i J_iᵀ J_i = diag(μ1, μ2, W)``
+(``J_i = [(p_i − c)ᵀe1, (p_i − c)ᵀe2, 1]``, the cross terms vanish at the weighted centroid), so
+
+    Cov(n) = e1 e1ᵀ / μ1 + e2 e2ᵀ / μ2,   Cov(n, d) = −Cov(n) c,   Var(d) = 1/W + cᵀ Cov(n) c,
+
+the formula above with ``σ²/λ_k`` replaced by ``1/μ_k`` and ``σ²/N`` by ``1/W`` (the same when every
+σ_i is equal). The weighted residual sum ``Σ w_i r_i² = μ0`` is χ²(N − 3) when the surface is flat
+at the sensor's noise; when it exceeds the ``flatness_probability`` quantile the covariance is scaled
+by ``μ0 / (N − 3)``, the noise the residuals show.
+
 Every function here works on a batch: :func:`fit_planes_labelled` fits all segments of a labelled
 cloud at once from per-label sums (``np.bincount``), without a Python loop over segments.
 """
@@ -22,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
 
 from ..errors import ParameterError
 
@@ -176,17 +192,95 @@ def plane_covariance(fit: PlaneFit, sigma2: ArrayLike) -> Array:
     V, w = fit.eigenvectors, fit.eigenvalues
     inv1 = np.where(w[:, 1] > 0, 1.0 / np.where(w[:, 1] > 0, w[:, 1], 1.0), 1e12)
     inv2 = np.where(w[:, 2] > 0, 1.0 / np.where(w[:, 2] > 0, w[:, 2], 1.0), 1e12)
-    e1, e2 = V[:, :, 1], V[:, :, 2]
-    cov_n = s2[:, None, None] * (
-        inv1[:, None, None] * np.einsum("mi,mj->mij", e1, e1)
-        + inv2[:, None, None] * np.einsum("mi,mj->mij", e2, e2)
-    )
-    c = fit.centroid
+    n = np.maximum(fit.n_points, 1)
+    return s2[:, None, None] * _plane_block(V[:, :, 1], V[:, :, 2], inv1, inv2, fit.centroid, 1.0 / n)
+
+
+@dataclass
+class WeightedPlanes:
+    """Weighted least-squares planes of the segments of a labelled cloud (:func:`fit_planes_weighted`).
+
+    Attributes:
+        normal: ``(M, 3)`` unit normals, oriented toward the sensor (``d ≥ 0``).
+        d: ``(M,)`` offsets.
+        centroid: ``(M, 3)`` weighted centroids c.
+        covariance: ``(M, 4, 4)`` covariance of ``[n, d]``, scaled by ``noise_scale``.
+        chi2: ``(M,)`` weighted residual sums ``Σ w_i r_i²``.
+        dof: ``(M,)`` degrees of freedom ``N − 3``.
+        noise_scale: ``(M,)`` the factor applied to the covariance: ``chi2 / dof`` when the plane
+            failed the flatness test, else 1.
+    """
+
+    normal: Array
+    d: Array
+    centroid: Array
+    covariance: Array
+    chi2: Array
+    dof: Array
+    noise_scale: Array
+
+
+def fit_planes_weighted(points: ArrayLike, labels: ArrayLike, n_labels: int, sigma2: ArrayLike,
+                        flatness_probability: float = 0.999) -> WeightedPlanes:
+    """The weighted total-least-squares plane of every label ``0..n_labels−1`` and its covariance.
+
+    ``sigma2`` is ``(N,)``, each point's noise variance along its segment's normal (used for the
+    points with ``labels ≥ 0``; must be positive there). Moments are accumulated about each segment's
+    first point as in :func:`fit_planes_labelled`; see the module docstring for the formulas.
+    """
+    p = np.asarray(points, dtype=float)
+    lab_all = np.asarray(labels, dtype=np.int64)
+    keep = np.flatnonzero(lab_all >= 0)
+    lab = lab_all[keep]
+    w = 1.0 / np.asarray(sigma2, dtype=float)[keep]
+    if not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ParameterError("fit_planes_weighted: every point variance must be positive and finite")
+    count = np.bincount(lab, minlength=n_labels).astype(float)
+    first = np.full(n_labels, -1, dtype=np.int64)
+    first[lab[::-1]] = keep[::-1]
+    has = first >= 0
+    origin = np.zeros((n_labels, 3))
+    origin[has] = np.take(p, first[has], axis=0)
+    qT = np.empty((3, len(keep)))
+    for i in range(3):
+        np.subtract(p[:, i][keep], origin[:, i][lab], out=qT[i])
+    W = np.bincount(lab, w, minlength=n_labels)
+    total = np.stack([np.bincount(lab, w * qT[i], minlength=n_labels) for i in range(3)], axis=1)
+    second = np.empty((n_labels, 3, 3))
+    for i in range(3):
+        wi = w * qT[i]
+        for j in range(i, 3):
+            second[:, i, j] = second[:, j, i] = np.bincount(lab, wi * qT[j], minlength=n_labels)
+    Wsafe = np.where(W > 0, W, 1.0)
+    mean = total / Wsafe[:, None]
+    S = second - np.einsum("mi,mj->mij", total, mean)
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    mu, V = np.linalg.eigh(S)
+    mu = np.maximum(mu, 0.0)
+    c = mean + origin
+    n = V[:, :, 0]
+    d = -np.einsum("mi,mi->m", n, c)
+    flip = np.where(d < 0.0, -1.0, 1.0)
+    n, d = n * flip[:, None], d * flip
+    inv1 = np.where(mu[:, 1] > 0, 1.0 / np.where(mu[:, 1] > 0, mu[:, 1], 1.0), 1e12)
+    inv2 = np.where(mu[:, 2] > 0, 1.0 / np.where(mu[:, 2] > 0, mu[:, 2], 1.0), 1e12)
+    cov = _plane_block(V[:, :, 1], V[:, :, 2], inv1, inv2, c, 1.0 / Wsafe)
+    dof = np.maximum(count - 3.0, 1.0)
+    stat = mu[:, 0]
+    limit = chi2.ppf(flatness_probability, dof)
+    scale = np.where(stat > limit, stat / dof, 1.0)
+    return WeightedPlanes(n, d, c, cov * scale[:, None, None], stat, dof, scale)
+
+
+def _plane_block(e1: Array, e2: Array, inv1: Array, inv2: Array, c: Array, var_centroid: Array) -> Array:
+    """``(M, 4, 4)`` covariance of ``[n, d]`` from the normal's variances ``inv1``, ``inv2`` along the
+    tangents ``e1``, ``e2``, the centroid ``c`` and the offset's variance at the centroid."""
+    cov_n = (inv1[:, None, None] * np.einsum("mi,mj->mij", e1, e1)
+             + inv2[:, None, None] * np.einsum("mi,mj->mij", e2, e2))
     cross = -np.einsum("mij,mj->mi", cov_n, c)
-    var_d = s2 / np.maximum(fit.n_points, 1) + np.einsum("mi,mij,mj->m", c, cov_n, c)
-    out = np.zeros((len(fit), 4, 4))
+    out = np.zeros((len(c), 4, 4))
     out[:, :3, :3] = cov_n
     out[:, :3, 3] = cross
     out[:, 3, :3] = cross
-    out[:, 3, 3] = var_d
+    out[:, 3, 3] = var_centroid + np.einsum("mi,mij,mj->m", c, cov_n, c)
     return out

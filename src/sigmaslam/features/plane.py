@@ -27,6 +27,9 @@ class PlaneFeature:
         rms: root-mean-square point-to-plane residual (m).
         point_indices: indices of the segment's points in the scan (for inspection figures).
         area: area of the convex hull in the plane (m²); NaN when not computed.
+        noise_scale: with a sensor noise model, the factor the flatness test put on the covariance
+            (1: flat at the sensor's noise; more: the surface is not flat, the residuals show this
+            much more variance); NaN without a sensor model.
     """
 
     normal: NDArray[np.float64]
@@ -39,6 +42,7 @@ class PlaneFeature:
     rms: float
     point_indices: NDArray[np.int64] | None = field(default=None, repr=False)
     area: float = float("nan")
+    noise_scale: float = float("nan")
 
     @property
     def vector(self) -> NDArray[np.float64]:

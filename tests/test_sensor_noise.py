@@ -1,0 +1,153 @@
+"""Plane noise from the sensor (issue 12 item 3): per-point noise models and the weighted plane fit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sigmaslam.cli.configs import RunConfig
+from sigmaslam.config import apply, parse_params
+from sigmaslam.datasets.sensor import (
+    KINECT_DEPTH_K,
+    DepthCameraNoise,
+    LidarNoise,
+    SensorSettings,
+    sensor_from_world_json,
+)
+from sigmaslam.datasets.uos import UosDataset, write_points, write_pose
+from sigmaslam.errors import ParameterError
+from sigmaslam.features.extract import PlaneExtractor, extract_planes
+from sigmaslam.features.fit import fit_planes_labelled, fit_planes_weighted, plane_covariance
+from sigmaslam.slam.planes import tangent_basis
+
+MODELS = [LidarNoise(0.02, np.deg2rad(0.1)), DepthCameraNoise(KINECT_DEPTH_K, 0.5, 518.0, 519.0)]
+
+
+@pytest.mark.parametrize("model", MODELS, ids=["lidar", "depth"])
+def test_normal_variance_is_the_point_covariance_along_the_normal(model):
+    rng = np.random.default_rng(1)
+    p = rng.uniform([0.5, -3, -2], [6.0, 3, 2], (200, 3))
+    n = rng.standard_normal((200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    Sigma = model.point_covariance(p)
+    want = np.einsum("ni,nij,nj->n", n, Sigma, n)
+    np.testing.assert_allclose(model.normal_variance(p, n), want, rtol=1e-12, atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(Sigma) > -1e-15)
+
+
+def test_depth_noise_is_k_z_squared_along_the_axis_and_lidar_range_noise_along_the_beam():
+    cam = DepthCameraNoise(KINECT_DEPTH_K, 0.0)
+    z = np.array([1.0, 2.0, 5.0])
+    p = np.column_stack([z, 0 * z, 0 * z])
+    sigma = np.sqrt(cam.normal_variance(p, np.tile([1.0, 0, 0], (3, 1))))
+    np.testing.assert_allclose(sigma, KINECT_DEPTH_K * z**2)
+    # Khoshelham & Elberink's model: 1.4 mm at 1 m, 3.6 cm at 5 m
+    assert 1.3e-3 < KINECT_DEPTH_K < 1.5e-3
+    lidar = LidarNoise(0.03, 0.0)
+    q = np.array([[10.0, 0.0, -1.0]])
+    u = q / np.linalg.norm(q)
+    up = np.array([[0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(lidar.normal_variance(q, up), (0.03 * u[0, 2]) ** 2)  # a grazing beam
+
+
+def test_weighted_fit_with_equal_variances_is_the_plain_fit_covariance():
+    rng = np.random.default_rng(2)
+    p = np.column_stack([3.0 + 0.01 * rng.standard_normal(500), rng.uniform(-2, 2, 500),
+                         rng.uniform(-1, 1, 500)])
+    lab = np.zeros(500, dtype=np.int64)
+    plain = fit_planes_labelled(p, lab, 1)
+    w = fit_planes_weighted(p, lab, 1, np.full(500, 0.01**2), flatness_probability=1 - 1e-12)
+    assert abs(abs(w.normal[0] @ plain.normal[0]) - 1.0) < 1e-12
+    np.testing.assert_allclose(w.covariance[0], plane_covariance(plain, 0.01**2)[0], rtol=1e-8, atol=1e-16)
+
+
+def test_weighted_plane_covariance_matches_monte_carlo_with_growing_noise():
+    """2000 noisy copies of a plane seen by a depth camera (σ_z = k z², z from 1 to 4.5 m), all
+    fitted at once as 2000 labels: the sample variances of the tangent normal components and of d
+    agree with the predicted ones within 5 standard errors of a variance estimate, 5·√(2/(n−1))."""
+    rng = np.random.default_rng(3)
+    cam = DepthCameraNoise(KINECT_DEPTH_K, 0.0)
+    N, runs = 300, 2000
+    # the floor 0.5 m below a forward-looking camera
+    z = rng.uniform(1.0, 4.5, N)
+    y = rng.uniform(-0.5, 0.5, N) * z
+    base = np.column_stack([z, y, np.full(N, -0.5)])
+    up = np.tile([0.0, 0.0, 1.0], (N, 1))
+    s = np.sqrt(cam.normal_variance(base, up))
+    noise = rng.standard_normal((runs, N))
+    ray = base / base[:, :1]   # the point moves along its ray with the depth error k z² ε
+    pts = base[None] + (KINECT_DEPTH_K * z**2 * noise)[..., None] * ray[None]
+    lab = np.repeat(np.arange(runs), N)
+    fit = fit_planes_weighted(pts.reshape(-1, 3), lab, runs, np.tile(s**2, runs))
+    B = np.zeros((4, 3))
+    B[:3, :2] = tangent_basis(np.array([0.0, 0.0, 1.0]))
+    B[3, 2] = 1.0
+    est = np.column_stack([fit.normal, fit.d]) @ B
+    predicted = np.einsum("ki,mkl,lj->mij", B, fit.covariance, B).mean(axis=0)
+    ratio = np.var(est, axis=0, ddof=1) / np.diag(predicted)
+    assert np.all(np.abs(ratio - 1.0) < 5.0 * np.sqrt(2.0 / (runs - 1))), ratio
+    # flat at the model's noise: the flatness test leaves (almost) every plane alone
+    assert np.mean(fit.noise_scale == 1.0) > 0.99
+
+
+def test_a_bent_surface_gets_the_covariance_its_residuals_show():
+    rng = np.random.default_rng(4)
+    lidar = LidarNoise(0.01, 0.0)
+    u, v = rng.uniform(-3, 3, 2000), rng.uniform(-3, 3, 2000)
+    bent = np.column_stack([u, v, -1.0 + 0.02 * (u**2 + v**2) + 0.01 * rng.standard_normal(2000)])
+    lab = np.zeros(2000, dtype=np.int64)
+    s2 = lidar.normal_variance(bent, np.tile([0.0, 0.0, 1.0], (2000, 1)))
+    fit = fit_planes_weighted(bent, lab, 1, s2)
+    assert fit.noise_scale[0] > 2.0
+    np.testing.assert_allclose(fit.noise_scale[0], fit.chi2[0] / fit.dof[0])
+    unscaled = fit_planes_weighted(bent, lab, 1, s2 * fit.noise_scale[0], flatness_probability=1 - 1e-12)
+    np.testing.assert_allclose(fit.covariance[0], unscaled.covariance[0], rtol=1e-6, atol=1e-18)
+
+
+def test_extractor_uses_the_declared_sensor_unless_told_otherwise():
+    rng = np.random.default_rng(5)
+    rows, cols = 40, 50
+    yy, zz = np.meshgrid(np.linspace(-1.5, 1.5, cols), np.linspace(-1.0, 1.0, rows))
+    p = np.column_stack([np.full(rows * cols, 3.0), yy.ravel(), zz.ravel()])
+    cam = DepthCameraNoise(KINECT_DEPTH_K, 0.0)
+    p[:, 0] += KINECT_DEPTH_K * 9.0 * rng.standard_normal(len(p))
+    with_model = extract_planes(p, (rows, cols), None, sensor=cam)
+    without = extract_planes(p, (rows, cols), None)
+    assert len(with_model) == len(without) == 1
+    assert with_model[0].noise_scale == 1.0 and np.isnan(without[0].noise_scale)
+    # σ_d of a fronto-parallel wall: σ_z(3 m)/√N
+    want = KINECT_DEPTH_K * 9.0 / np.sqrt(with_model[0].n_points)
+    assert abs(np.sqrt(with_model[0].covariance[3, 3]) / want - 1.0) < 0.02
+
+    class FakeScan:
+        points, grid_shape, valid, sensor = p, (rows, cols), None, cam
+
+    declared = PlaneExtractor().extract(FakeScan())[0]
+    overridden = PlaneExtractor(sensor=SensorSettings(model="residuals").resolve).extract(FakeScan())[0]
+    assert declared.noise_scale == 1.0 and np.isnan(overridden.noise_scale)
+
+
+def test_worlds_declare_their_sensor(tmp_path):
+    assert sensor_from_world_json({"range_noise": 0.025, "sweeps": 150}) == LidarNoise(0.025, 0.0)
+    hall = sensor_from_world_json({"type": "depth camera", "depth_noise_k": 0.001425, "fx": 577.0,
+                                   "fy": 579.0})
+    assert hall == DepthCameraNoise(0.001425, 0.0, 577.0, 579.0)
+    assert sensor_from_world_json({"type": "unknown"}) is None
+    write_points(tmp_path / "scan000.3d", np.array([[100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0, 0, 100.0]]))
+    write_pose(tmp_path / "scan000.pose", np.eye(4))
+    assert UosDataset(tmp_path)[0].sensor is None
+    (tmp_path / "world.json").write_text(json.dumps({"scanner": {"range_noise": 0.03}}))
+    assert UosDataset(tmp_path)[0].sensor == LidarNoise(0.03, 0.0)
+
+
+def test_sensor_settings_in_the_run_configuration():
+    config = apply(RunConfig(), parse_params(["sensor.model=lidar", "sensor.range_sigma=0.05"]), "--param")
+    assert config.sensor.resolve(DepthCameraNoise()) == LidarNoise(0.05, 0.0)
+    assert RunConfig().sensor.resolve(DepthCameraNoise()) == DepthCameraNoise()
+    assert SensorSettings(model="residuals").resolve(LidarNoise(0.02)) is None
+    with pytest.raises(ParameterError):
+        SensorSettings(model="sonar")
+    with pytest.raises(ParameterError):
+        SensorSettings(model="lidar", range_sigma=-1.0)
