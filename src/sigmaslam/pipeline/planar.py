@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from ..errors import ParameterError
 from ..gaussian import RULE_NAMES, make_rule
 from ..geometry import pose_to_state
+from ..slam.degenerate import DoNoHarm
 from ..slam.engine import MODES, SlamEngine
 from ..slam.observations import Control, Measurements
 from ..slam.plane_association import AssociationSettings, PlaneGating
@@ -187,7 +188,10 @@ class PlanarSlam:
         recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes)
         merging = None if settings.merge_probability is None else PlaneMerging(settings.merge_probability)
         landmark_map = PlaneLandmarkMap(self.map, engine, merging)
-        step = SlamStep(engine, associator, landmark_map=landmark_map, recovery=recovery)
+        gates = settings.association
+        guard = None if gates.weak_information is None else DoNoHarm(observation, gates.weak_information,
+                                                                         gates.gate_probability)
+        step = SlamStep(engine, associator, landmark_map=landmark_map, recovery=recovery, update_policy=guard)
         self.slam_step = time_stages(step, self.stage_seconds)
         sp, sa = noise.initial_sigma
         P0 = np.diag([sp**2] * 3 + [sa**2] * 3)

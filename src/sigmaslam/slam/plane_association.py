@@ -54,6 +54,10 @@ class AssociationSettings:
         prefilter_distance: metres; landmarks whose predicted d differs more from every measured
             one (or whose normal is further than ``max_normal_angle``) are not candidates, which
             keeps the linearized joint prediction small.
+        weak_information: τ of the do-no-harm update (:class:`~sigmaslam.slam.degenerate.DoNoHarm`):
+            pose directions where a scan's matches carry less than τ times the prior's information
+            are not moved by its update, and a match that disagrees beyond ``gate_probability``
+            along them is discarded; None: plain updates.
     """
 
     gate_probability: float = 0.999
@@ -61,6 +65,7 @@ class AssociationSettings:
     extent_margin: float = 1.0
     max_normal_angle: float = 45.0
     prefilter_distance: float = 3.0
+    weak_information: float | None = 0.1
 
     @property
     def gate(self) -> float:

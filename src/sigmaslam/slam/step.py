@@ -86,15 +86,19 @@ class SlamStep:
         landmark_map: optional map bookkeeping with ``record(state, association, new_ids, measurements)``
             (which may return a list of events, e.g. merged landmarks).
         recovery: optional policy with ``wrap(step, locate) -> locate`` around the localization stages.
+        update_policy: optional policy with ``wrap(step, update) -> update`` around the update stage
+            (e.g. :class:`~sigmaslam.slam.degenerate.DoNoHarm`, which may turn matches into discards).
     """
 
     def __init__(self, engine: SlamEngine, associator, keys: LandmarkKeys | None = None,
-                 landmark_map=None, recovery=None):
+                 landmark_map=None, recovery=None, update_policy=None):
         self.engine = engine
         self.associator = associator
         self.keys = keys if keys is not None else LandmarkKeys()
         self.landmark_map = landmark_map
         self.locate = recovery.wrap(self, self.locate) if recovery is not None else self.locate
+        if update_policy is not None:
+            self.update = update_policy.wrap(self, self.update)
 
     def __call__(self, state: SlamState, controls: Sequence[Control], measurements: Measurements | None
                  ) -> StepOutcome:

@@ -1,0 +1,190 @@
+"""Do no harm in degenerate geometry: an update never moves the pose where its measurements barely see.
+
+A scan whose matched landmarks constrain only some pose directions (parallel walls, a floor alone)
+still yields a full 6-D pose correction ``δx_v = K_v ν``: in the directions its measurements do not
+observe the correction is driven by model error (a surface that is not flat, a slightly wrong
+association) rather than by information. :class:`DoNoHarm` is the update policy of
+:class:`~sigmaslam.slam.step.SlamStep` that prevents this.
+
+**Observed directions.** With the prior vehicle covariance ``P⁻ = L Lᵀ`` (after the prediction)
+and the covariance reduction ``G = P_vz S⁻¹ P_zv`` of the update (``P⁺ = P⁻ − G``), the whitened
+reduction ``Ĝ = L⁻¹ G L⁻ᵀ`` has eigenpairs ``(g_i, u_i)``, ``0 ≤ g_i < 1``. Along the direction
+``L u_i`` the measurements carry the information ratio ``λ_i = g_i / (1 − g_i)`` relative to the
+prior's (``Ĝ = Λ (I + Λ)⁻¹`` for the whitened information Λ, the generalized eigenvalues of the
+measurement information ``H_vᵀ S_m⁻¹ H_v`` — landmark uncertainty and correlations included — and
+of ``P⁻⁻¹``). A direction is **weakly observed** when ``λ_i < τ`` (``information_ratio``).
+
+The threshold τ. Leaving a direction with ratio λ un-updated keeps its prior variance instead of the
+optimal ``1/(1 + λ)`` of it: the rule costs at most a factor ``1 + τ`` of variance in the directions
+it leaves out, and nothing elsewhere. τ = 0.1 (the default) bounds that cost by 10 % of variance,
+5 % of standard deviation, while a correction there is at most ``√(λ/(1+λ)) ≤ 0.3`` prior standard
+deviations when the models hold and unbounded when they do not.
+
+**Screening** (before the update, linearized at the prior with the observation model's Jacobians,
+whatever the rule). The correction measurement j alone would make along the weak directions
+``U_w`` is ``a_j = U_wᵀ L⁻¹ P_vz_j S_j⁻¹ ν_j``, with covariance ``Σ_a = B_j S_j B_jᵀ``
+(``B_j = U_wᵀ L⁻¹ P_vz_j S_j⁻¹``) when the models hold; ``a_jᵀ Σ_a⁺ a_j`` is χ² with rank(Σ_a)
+degrees of freedom. A match above the ``gate_probability`` quantile disagrees with the prediction
+beyond its gate in a direction the map barely observes: it is not fused (the decision becomes a
+discard with the reason), the worst first, and the analysis is redone on the rest.
+
+**Projection** (after the update; a Schmidt-type "consider" update). The gain's vehicle rows are
+projected onto the observed directions, ``K'_v = Π K_v`` with ``Π = L (I − U_w U_wᵀ) L⁻¹``, every
+other row kept. For any gain, ``P' = P − K'P_zxᵀ − P_xz K'ᵀ + K' S K'ᵀ``; with ``K' = M K``
+(``M = blockdiag(Π, I)``) this is ``P' = P⁺ + (I − M) G (I − M)ᵀ``, which is nonzero only in the
+vehicle block: ``P'_vv = P⁺_vv + L U_w diag(g_w) U_wᵀ Lᵀ``. So the policy takes the rule's update
+as it is, then sets ``x_v = x_v⁻ + Π (x_v⁺ − x_v⁻)`` and adds the variance that was not earned back
+to ``P_vv``; the weak directions keep exactly their prior variance, the covariance stays consistent
+(it is the covariance of the estimate with the projected gain), and the cost is O(1) in the map size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from ..errors import ParameterError
+from .association import Association
+from .observations import Measurements
+from .state import SlamState
+
+Array = NDArray[np.float64]
+
+#: whitened variance reductions below this count as none at all (the measurement says nothing there)
+NEGLIGIBLE = 1e-9
+
+
+def weak_directions(P_prior: Array, reduction: Array, information_ratio: float) -> tuple[Array, Array, Array]:
+    """The whitened analysis of a vehicle update: ``(L, U_w, g_w)``.
+
+    ``L`` is the Cholesky factor of ``P_prior`` (6×6), ``U_w`` the whitened eigenvectors (columns)
+    of ``L⁻¹ reduction L⁻ᵀ`` whose eigenvalue ``g`` is below ``τ / (1 + τ)`` (τ =
+    ``information_ratio``) and ``g_w`` those eigenvalues.
+    """
+    L = np.linalg.cholesky(0.5 * (P_prior + P_prior.T))
+    A = np.linalg.solve(L, reduction)
+    W = np.linalg.solve(L, A.T).T
+    g, U = np.linalg.eigh(0.5 * (W + W.T))
+    weak = g < information_ratio / (1.0 + information_ratio)
+    return L, U[:, weak], np.clip(g[weak], 0.0, None)
+
+
+class DoNoHarm:
+    """The update policy of the module docstring: screen the matches, update, project the pose.
+
+    Args:
+        observation: the observation model (with ``jacobian(x_v, x_m) -> (H_v, H_m)`` and
+            ``residual``), for the linearized screening.
+        information_ratio: τ; directions whose information is below τ times the prior's are weak.
+        gate_probability: the screening's χ² gate.
+    """
+
+    def __init__(self, observation, information_ratio: float = 0.1, gate_probability: float = 0.999):
+        if not np.isfinite(information_ratio) or information_ratio <= 0.0:
+            raise ParameterError(f"information_ratio must be a positive number, got {information_ratio}")
+        if not 0.0 < gate_probability < 1.0:
+            raise ParameterError(f"gate_probability must be in (0, 1), got {gate_probability}")
+        self.observation = observation
+        self.information_ratio = float(information_ratio)
+        self.gate_probability = float(gate_probability)
+        self.last_weak = 0  # weak directions left out by the last update (for records and tests)
+
+    def wrap(self, step, update: Callable) -> Callable:
+        """``update(state, association, measurements)`` of ``step`` with the screening and projection."""
+        motion = step.engine.motion
+
+        def guarded(state: SlamState, association: Association, measurements: Measurements | None):
+            self.last_weak = 0
+            if state.batch_size is not None:
+                raise ParameterError("DoNoHarm works on one state, not a batch")
+            if not association.matches:
+                return update(state, association, measurements)
+            self.screen(state, association, measurements)
+            nv = state.vehicle_size
+            x0, P0 = state.x[:nv].copy(), state.P[:nv, :nv].copy()
+            records = update(state, association, measurements)
+            if records:
+                self.project(state, x0, P0, motion)
+            return records
+
+        return guarded
+
+    # ------------------------------------------------------------------------------------------
+    def _linearized(self, state: SlamState, association: Association, measurements: Measurements):
+        """``L⁻¹ P_vz`` (6 × km), ``S`` (km × km) and ``ν`` (m, k) of the matches at the prior."""
+        matches = association.matches
+        ids = [lid for _, lid in matches]
+        z, R = measurements.select([i for i, _ in matches])
+        m, k = len(ids), z.shape[-1]
+        nv = state.vehicle_size
+        xv = state.x[:nv]
+        xm = np.array([state.x[state.landmark_slice(lid)] for lid in ids])
+        Hv, Hm = self.observation.jacobian(xv, xm)
+        nm = xm.shape[-1]
+        H = np.zeros((m * k, nv + m * nm))
+        H[:, :nv] = Hv.reshape(m * k, nv)
+        for j in range(m):  # the block-diagonal landmark part (m small: one scan's matches)
+            H[j * k:(j + 1) * k, nv + j * nm:nv + (j + 1) * nm] = Hm[j]
+        idx = state.indices(ids)
+        Pss = state.P[np.ix_(idx, idx)]
+        C = Pss @ H.T
+        S = H @ C
+        Rj = np.broadcast_to(R, (m, k, k))
+        for j in range(m):
+            S[j * k:(j + 1) * k, j * k:(j + 1) * k] += Rj[j]
+        nu = self.observation.residual(z, self.observation(xv, xm))
+        return C[:nv], S, nu, state.P[:nv, :nv]
+
+    def screen(self, state: SlamState, association: Association, measurements: Measurements) -> list[int]:
+        """Turn into discards the matches that disagree beyond the gate along weak directions (worst
+        first, the analysis redone after each); returns the measurements discarded."""
+        dropped: list[int] = []
+        while association.matches:
+            Cv, S, nu, Pvv = self._linearized(state, association, measurements)
+            m, k = nu.shape
+            L, Uw, _ = weak_directions(Pvv, Cv @ np.linalg.solve(S, Cv.T), self.information_ratio)
+            if Uw.shape[1] == 0:
+                break
+            A = np.linalg.solve(L, Cv).reshape(Cv.shape[0], m, k)           # L⁻¹ P_vz_j
+            Sj = S.reshape(m, k, m, k)[np.arange(m), :, np.arange(m), :]   # (m, k, k)
+            B = np.einsum("vw,vmk,mkl->mwl", Uw, A, np.linalg.inv(Sj))     # U_wᵀ L⁻¹ P_vz_j S_j⁻¹
+            a = np.einsum("mwk,mk->mw", B, nu)
+            Sa = np.einsum("mwk,mkl,mvl->mwv", B, Sj, B)
+            e, V = np.linalg.eigh(Sa)
+            keep = e > NEGLIGIBLE
+            proj = np.einsum("mwv,mw->mv", V, a)
+            t = np.sum(np.where(keep, proj**2 / np.where(keep, e, 1.0), 0.0), axis=1)
+            dof = keep.sum(axis=1)
+            limit = np.where(dof > 0, chi2.ppf(self.gate_probability, np.maximum(dof, 1)), np.inf)
+            ratio = t / limit
+            worst = int(np.argmax(ratio))
+            if not ratio[worst] > 1.0:
+                break
+            i, lid = association.matches[worst]
+            d = next(d for d in association.decisions if d.measurement == i)
+            d.kind = "discard"
+            d.reason = (f"disagrees with landmark {lid} along a weakly observed pose direction "
+                        f"(chi2 {t[worst]:.1f} on {int(dof[worst])} dof, gate {limit[worst]:.1f})")
+            dropped.append(i)
+        return dropped
+
+    def project(self, state: SlamState, x0: Array, P0: Array, motion) -> None:
+        """Undo the update's pose correction along the weak directions and give them back their prior
+        variance (``P'_vv = P⁺_vv + L U_w diag(g_w) U_wᵀ Lᵀ``); see the module docstring."""
+        nv = state.vehicle_size
+        L, Uw, gw = weak_directions(P0, P0 - state.P[:nv, :nv], self.information_ratio)
+        self.last_weak = int(Uw.shape[1])
+        if not self.last_weak:
+            return
+        dx = state.x[:nv] - x0
+        angles = list(getattr(motion, "angle_indices", ()))
+        dx[angles] = (dx[angles] + np.pi) % (2.0 * np.pi) - np.pi
+        LU = L @ Uw
+        x = x0 + dx - LU @ (Uw.T @ np.linalg.solve(L, dx))
+        normalize = getattr(motion, "normalize", None)
+        state.x[:nv] = normalize(x) if normalize is not None else x
+        Pvv = state.P[:nv, :nv] + (LU * gw) @ LU.T
+        state.P[:nv, :nv] = 0.5 * (Pvv + Pvv.T)
