@@ -19,7 +19,13 @@ from sigmaslam.datasets.sensor import (
 from sigmaslam.datasets.uos import UosDataset, write_points, write_pose
 from sigmaslam.errors import ParameterError
 from sigmaslam.features.extract import PlaneExtractor, extract_planes
-from sigmaslam.features.fit import fit_planes_labelled, fit_planes_weighted, plane_covariance
+from sigmaslam.features.fit import (
+    fit_planes_labelled,
+    fit_planes_weighted,
+    orient_toward_origin,
+    plane_covariance,
+    plane_covariance_heteroscedastic,
+)
 from sigmaslam.slam.planes import tangent_basis
 
 MODELS = [LidarNoise(0.02, np.deg2rad(0.1)), DepthCameraNoise(KINECT_DEPTH_K, 0.5, 518.0, 519.0)]
@@ -151,3 +157,31 @@ def test_sensor_settings_in_the_run_configuration():
         SensorSettings(model="sonar")
     with pytest.raises(ParameterError):
         SensorSettings(model="lidar", range_sigma=-1.0)
+
+
+def test_plain_fit_covariance_under_heteroscedastic_noise_matches_monte_carlo():
+    """The sandwich covariance of the unweighted fit: the plain formula when all variances are equal
+    (to round-off), and the Monte Carlo spread of 2000 fits with noise growing 11× across the plane
+    within 5 standard errors of a variance estimate."""
+    rng = np.random.default_rng(6)
+    N, runs = 300, 2000
+    base = np.column_stack([np.full(N, 3.0), rng.uniform(-2, 2, N), rng.uniform(-1, 1, N)])
+    lab = np.zeros(N, dtype=np.int64)
+    noisy = base + [0.01, 0, 0] * rng.standard_normal((N, 1))
+    f = orient_toward_origin(fit_planes_labelled(noisy, lab, 1))
+    cov, _ = plane_covariance_heteroscedastic(noisy, lab, f, np.full(N, 1e-4), 1 - 1e-12)
+    np.testing.assert_allclose(cov[0], plane_covariance(f, 1e-4)[0], atol=1e-12 * np.abs(cov[0]).max())
+    sd = 0.002 + 0.02 * (base[:, 1] + 2) / 4
+    pts = np.repeat(base[None], runs, axis=0)
+    pts[..., 0] += sd * rng.standard_normal((runs, N))
+    labels = np.repeat(np.arange(runs), N)
+    fits = orient_toward_origin(fit_planes_labelled(pts.reshape(-1, 3), labels, runs))
+    C, scale = plane_covariance_heteroscedastic(pts.reshape(-1, 3), labels, fits, np.tile(sd**2, runs))
+    B = np.zeros((4, 3))
+    B[:3, :2] = tangent_basis(np.array([1.0, 0.0, 0.0]))
+    B[3, 2] = 1.0
+    est = np.column_stack([fits.normal, fits.d]) @ B
+    predicted = np.einsum("ki,mkl,lj->mij", B, C, B).mean(axis=0)
+    ratio = np.var(est, axis=0, ddof=1) / np.diag(predicted)
+    assert np.all(np.abs(ratio - 1.0) < 5.0 * np.sqrt(2.0 / (runs - 1))), ratio
+    assert np.mean(scale == 1.0) > 0.99

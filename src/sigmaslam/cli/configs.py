@@ -191,7 +191,8 @@ class RunConfig:
         ``scan -> list[PlaneFeature]``."""
         from ..features.extract import PlaneExtractor
 
-        return PlaneExtractor(self.extraction, self.sensor.resolve, self.sensor.flatness_probability).extract
+        s = self.sensor
+        return PlaneExtractor(self.extraction, s.resolve, s.flatness_probability, s.weighted_fit).extract
 
 
 # --------------------------------------------------------------------------- slam2d

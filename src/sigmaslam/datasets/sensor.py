@@ -171,6 +171,9 @@ class SensorSettings:
         flatness_probability: a plane whose weighted residuals ``Σ r_i²/σ_n(p_i)²`` exceed this
             quantile of χ²(N − 3) is not flat at the sensor's noise; its covariance is scaled by
             ``Σ r_i²/σ_n(p_i)² / (N − 3)`` (what the residuals show).
+        weighted_fit: refit each plane with the weights ``1/σ_n(p_i)²`` (its ``(n, d)`` and the
+            weighted fit's covariance) instead of keeping the plain fit with its covariance under
+            the sensor's noise.
     """
 
     model: str = "dataset"
@@ -180,6 +183,7 @@ class SensorSettings:
     pixel_sigma: float = DEPTH_PIXEL_SIGMA
     focal_length: float = KINECT_FOCAL
     flatness_probability: float = 0.999
+    weighted_fit: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in SENSOR_MODELS:

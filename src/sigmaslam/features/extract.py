@@ -51,6 +51,7 @@ from .fit import (
     normal_noise_variance,
     orient_toward_origin,
     plane_covariance,
+    plane_covariance_heteroscedastic,
 )
 from .neighbourhoods import (
     GridMoments,
@@ -770,14 +771,17 @@ def bending(points: Array, fit: PlaneFit, m: int) -> float:
 def segment_features(
     points: Array, labels: IntArray, noise: RangeNoise, params: ExtractionSettings,
     fits: PlaneFit | None = None, sensor: SensorNoise | None = None, flatness_probability: float = 0.999,
+    weighted: bool = False,
 ) -> list[PlaneFeature]:
     """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest.
 
     ``fits``: the segments' :func:`~sigmaslam.features.fit.fit_planes_labelled` when already known.
-    ``sensor``: the point noise model; with one, each kept plane's ``(n, d)`` and covariance are the
-    weighted fit of :func:`~sigmaslam.features.fit.fit_planes_weighted` with every point's variance
-    along the plane's normal (the flatness test at ``flatness_probability``); the extents (centroid,
-    scatter, hull) stay those of the plain fit.
+    ``sensor``: the point noise model; with one, each plane's covariance comes from every point's
+    variance along the plane's normal (the flatness test at ``flatness_probability``): the plain
+    fit's covariance under that noise (:func:`~sigmaslam.features.fit.plane_covariance_heteroscedastic`),
+    or with ``weighted`` the weighted fit's ``(n, d)`` and covariance
+    (:func:`~sigmaslam.features.fit.fit_planes_weighted`); the extents (centroid, scatter, hull) stay
+    those of the plain fit.
     """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
@@ -802,8 +806,12 @@ def segment_features(
     cov = plane_covariance(fits, sigma2)
     normal, offset, scale = fits.normal, fits.d, np.full(n_labels, np.nan)
     if sensor is not None:
-        weighted = _sensor_planes(points, labels, fits, sensor, flatness_probability)
-        normal, offset, cov, scale = weighted.normal, weighted.d, weighted.covariance, weighted.noise_scale
+        sigma2 = _point_variances(points, labels, fits, sensor)
+        if weighted:
+            w = fit_planes_weighted(points, labels, len(fits), sigma2, flatness_probability)
+            normal, offset, cov, scale = w.normal, w.d, w.covariance, w.noise_scale
+        else:
+            cov, scale = plane_covariance_heteroscedastic(points, labels, fits, sigma2, flatness_probability)
     features: list[PlaneFeature] = []
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
@@ -825,15 +833,14 @@ def segment_features(
 MIN_POINT_SIGMA = 1e-4
 
 
-def _sensor_planes(points: Array, labels: IntArray, fits: PlaneFit, sensor: SensorNoise,
-                   flatness_probability: float):
-    """:func:`~sigmaslam.features.fit.fit_planes_weighted` of the segments with each point's noise
-    variance along its segment's (plain-fit) normal from the sensor model."""
+def _point_variances(points: Array, labels: IntArray, fits: PlaneFit, sensor: SensorNoise) -> Array:
+    """Each labelled point's noise variance along its segment's (plain-fit) normal from the sensor
+    model, floored at :data:`MIN_POINT_SIGMA`² (1 for unlabelled points, which no fit uses)."""
     pos = np.flatnonzero(labels >= 0)
     sigma2 = np.ones(len(points))
     sigma2[pos] = np.maximum(sensor.normal_variance(points[pos], np.take(fits.normal, labels[pos], axis=0)),
                              MIN_POINT_SIGMA**2)
-    return fit_planes_weighted(points, labels, len(fits), sigma2, flatness_probability)
+    return sigma2
 
 
 # --- the extractor --------------------------------------------------------------------------------
@@ -845,6 +852,7 @@ def extract_planes(
     params: ExtractionSettings | None = None,
     sensor: SensorNoise | None = None,
     flatness_probability: float = 0.999,
+    weighted: bool = False,
 ) -> list[PlaneFeature]:
     """Planar segments of a point cloud in the sensor frame (sensor at the origin), largest first.
 
@@ -899,7 +907,7 @@ def extract_planes(
     labels = attach_neighbours(p, neighbours, labels, noise, params, fits)  # step 5
     labels, fits = _merge(p, labels, noise, params)                         # step 6
     labels, fits = _trim(p, labels, noise, params, fits=fits)               # step 7
-    return segment_features(p, labels, noise, params, fits, sensor, flatness_probability)  # steps 7-8
+    return segment_features(p, labels, noise, params, fits, sensor, flatness_probability, weighted)  # 7-8
 
 
 class PlaneExtractor:
@@ -912,14 +920,15 @@ class PlaneExtractor:
 
     def __init__(self, params: ExtractionSettings | None = None,
                  sensor: Callable[[SensorNoise | None], SensorNoise | None] | None = None,
-                 flatness_probability: float = 0.999):
+                 flatness_probability: float = 0.999, weighted: bool = False):
         self.params = params or ExtractionSettings()
         self.sensor = sensor
         self.flatness_probability = flatness_probability
+        self.weighted = weighted
 
     def extract(self, scan: Scan) -> list[PlaneFeature]:
         """Planar segments of ``scan``, using its organized grid when it has one."""
         declared = getattr(scan, "sensor", None)
         model = declared if self.sensor is None else self.sensor(declared)
         return extract_planes(scan.points, scan.grid_shape, scan.valid, self.params, model,
-                              self.flatness_probability)
+                              self.flatness_probability, self.weighted)

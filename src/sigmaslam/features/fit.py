@@ -284,3 +284,46 @@ def _plane_block(e1: Array, e2: Array, inv1: Array, inv2: Array, c: Array, var_c
     out[:, 3, :3] = cross
     out[:, 3, 3] = var_centroid + np.einsum("mi,mij,mj->m", c, cov_n, c)
     return out
+
+
+def plane_covariance_heteroscedastic(points: ArrayLike, labels: ArrayLike, fit: PlaneFit, sigma2: ArrayLike,
+                                     flatness_probability: float = 0.999) -> tuple[Array, Array]:
+    """The covariance of the plain (unweighted) fit ``fit`` of every label when each point has its own
+    noise variance ``sigma2`` along the normal: ``(M, 4, 4)`` and the flatness factor ``(M,)``.
+
+    With ``J_i = [(p_i − c)ᵀe1, (p_i − c)ᵀe2, 1]`` (tilts along e1, e2, offset at the centroid c) the
+    plain fit solves ``Λ δ = Σ J_iᵀ r_i`` with ``Λ = Σ J_iᵀJ_i = diag(λ1, λ2, N)``, so its covariance
+    is the sandwich ``Λ⁻¹ (Σ σ_i² J_iᵀJ_i) Λ⁻¹``, mapped to ``[n, d]`` by ``n = e0 + θ1 e1 + θ2 e2``,
+    ``d = d_c − (θ1 e1 + θ2 e2)ᵀc``. It equals :func:`plane_covariance` when every σ_i² is equal. The
+    flatness test is that of :func:`fit_planes_weighted` on ``Σ r_i²/σ_i²``.
+    """
+    p = np.asarray(points, dtype=float)
+    lab_all = np.asarray(labels, dtype=np.int64)
+    keep = np.flatnonzero(lab_all >= 0)
+    lab = lab_all[keep]
+    M = len(fit)
+    s2 = np.asarray(sigma2, dtype=float)[keep]
+    if not np.all(np.isfinite(s2)) or np.any(s2 <= 0):
+        raise ParameterError("plane_covariance_heteroscedastic: point variances must be positive and finite")
+    q = p[keep] - fit.centroid[lab]
+    V = fit.eigenvectors
+    a = np.einsum("ni,nik->nk", q, V[lab])      # coordinates along e0 (residual), e1, e2
+    J = np.stack([a[:, 1], a[:, 2], np.ones(len(keep))], axis=1)
+    mid = np.empty((M, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            mid[:, i, j] = mid[:, j, i] = np.bincount(lab, s2 * J[:, i] * J[:, j], minlength=M)
+    lam = np.stack([fit.eigenvalues[:, 1], fit.eigenvalues[:, 2], fit.n_points.astype(float)], axis=1)
+    inv = np.where(lam > 0, 1.0 / np.where(lam > 0, lam, 1.0), 1e12)
+    C3 = inv[:, :, None] * mid * inv[:, None, :]
+    e1, e2, c = V[:, :, 1], V[:, :, 2], fit.centroid
+    G = np.zeros((M, 4, 3))
+    G[:, :3, 0], G[:, :3, 1] = e1, e2
+    G[:, 3, 0] = -np.einsum("mi,mi->m", e1, c)
+    G[:, 3, 1] = -np.einsum("mi,mi->m", e2, c)
+    G[:, 3, 2] = 1.0
+    cov = np.einsum("mik,mkl,mjl->mij", G, C3, G)
+    stat = np.bincount(lab, a[:, 0] ** 2 / s2, minlength=M)
+    dof = np.maximum(fit.n_points - 3.0, 1.0)
+    scale = np.where(stat > chi2.ppf(flatness_probability, dof), stat / dof, 1.0)
+    return cov * scale[:, None, None], scale

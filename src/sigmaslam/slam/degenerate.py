@@ -6,19 +6,22 @@ observe the correction is driven by model error (a surface that is not flat, a s
 association) rather than by information. :class:`DoNoHarm` is the update policy of
 :class:`~sigmaslam.slam.step.SlamStep` that prevents this.
 
-**Observed directions.** With the prior vehicle covariance ``P⁻ = L Lᵀ`` (after the prediction)
-and the covariance reduction ``G = P_vz S⁻¹ P_zv`` of the update (``P⁺ = P⁻ − G``), the whitened
-reduction ``Ĝ = L⁻¹ G L⁻ᵀ`` has eigenpairs ``(g_i, u_i)``, ``0 ≤ g_i < 1``. Along the direction
-``L u_i`` the measurements carry the information ratio ``λ_i = g_i / (1 − g_i)`` relative to the
-prior's (``Ĝ = Λ (I + Λ)⁻¹`` for the whitened information Λ, the generalized eigenvalues of the
-measurement information ``H_vᵀ S_m⁻¹ H_v`` — landmark uncertainty and correlations included — and
-of ``P⁻⁻¹``). A direction is **weakly observed** when ``λ_i < τ`` (``information_ratio``).
+**Observed directions.** The scan's matches carry on the pose (relative to the map) the information
+``I = Σ_j H_v,jᵀ R_j⁻¹ H_v,j`` (6×6, :func:`pose_information`; ``H_v`` the observation model's pose
+Jacobian at the prior). With the prior vehicle covariance ``P⁻ = L Lᵀ`` (after the prediction), the
+whitened information ``Lᵀ I L`` has eigenpairs ``(λ_i, u_i)``: along the direction ``L u_i`` the
+measurements carry ``λ_i`` times the prior's information (the generalized eigenvalues of ``I`` and
+``P⁻⁻¹``). A direction is **weakly observed** when ``λ_i < τ`` (``information_ratio``); a direction
+the planes do not see at all (the axis of a corridor, x, y and yaw above a floor alone) has λ = 0.
 
-The threshold τ. Leaving a direction with ratio λ un-updated keeps its prior variance instead of the
-optimal ``1/(1 + λ)`` of it: the rule costs at most a factor ``1 + τ`` of variance in the directions
-it leaves out, and nothing elsewhere. τ = 0.1 (the default) bounds that cost by 10 % of variance,
-5 % of standard deviation, while a correction there is at most ``√(λ/(1+λ)) ≤ 0.3`` prior standard
-deviations when the models hold and unbounded when they do not.
+The threshold τ. An update along a direction of ratio λ takes at most the fraction λ/(1 + λ) off
+its variance (that much with the map known, less with an uncertain map): leaving it out costs at
+most a factor ``1 + τ`` of variance per scan in the directions left out and nothing elsewhere: τ =
+0.1 bounds it by 10 % of variance (5 % of standard deviation), τ = 0.3 (the value measured on the
+Kinect frames and the worlds, docs/benchmarks.md) by 30 % (14 %), while a correction there is at
+most ``√(λ/(1+λ))`` prior standard deviations when the models hold and unbounded when they do not.
+The bound is per scan: information that is weak in every scan but consistent accumulates over
+scans, and the rule gives it up each time.
 
 **Screening** (before the update, linearized at the prior with the observation model's Jacobians,
 whatever the rule). The correction measurement j alone would make along the weak directions
@@ -31,13 +34,13 @@ discard with the reason), the worst first, and the analysis is redone on the res
 **Projection** (after the update; a Schmidt-type "consider" update). The gain's vehicle rows are
 projected onto the observed directions, ``K'_v = Π K_v`` with ``Π = L (I − U_w U_wᵀ) L⁻¹``, every
 other row kept. For any gain, ``P' = P − K'P_zxᵀ − P_xz K'ᵀ + K' S K'ᵀ``; with ``K' = M K``
-(``M = blockdiag(Π, I)``) this is ``P' = P⁺ + (I − M) G (I − M)ᵀ``, which is nonzero only in the
-vehicle block: ``P'_vv = P⁺_vv + L U_w diag(g_w) U_wᵀ Lᵀ``. So the policy takes the rule's update
-as it is, then sets ``x_v = x_v⁻ + Π (x_v⁺ − x_v⁻)`` and adds the variance that was not earned back
-to ``P_vv``; the weak directions keep exactly their prior variance, the covariance stays consistent
-(it is the covariance of the estimate with the projected gain), and the cost is O(1) in the map size.
+(``M = blockdiag(Π, I)``) and the update's covariance reduction ``G = K S Kᵀ`` (``P⁺ = P − G``) this
+is ``P' = P⁺ + (I − M) G (I − M)ᵀ``, which is nonzero only in the vehicle block:
+``P'_vv = P⁺_vv + L U_w (U_wᵀ Ĝ U_w) U_wᵀ Lᵀ`` with ``Ĝ = L⁻¹ G_vv L⁻ᵀ``. So the policy takes the
+rule's update as it is, then sets ``x_v = x_v⁻ + Π (x_v⁺ − x_v⁻)`` and adds back to ``P_vv`` the
+variance the update took off along the weak directions: the covariance stays consistent (it is the
+covariance of the estimate with the projected gain), and the cost is O(1) in the map size.
 """
-
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -57,19 +60,25 @@ Array = NDArray[np.float64]
 NEGLIGIBLE = 1e-9
 
 
-def weak_directions(P_prior: Array, reduction: Array, information_ratio: float) -> tuple[Array, Array, Array]:
-    """The whitened analysis of a vehicle update: ``(L, U_w, g_w)``.
+def weak_directions(P_prior: Array, information: Array, information_ratio: float
+                    ) -> tuple[Array, Array, Array]:
+    """The whitened analysis of a scan's pose information: ``(L, U_w, λ_w)``.
 
-    ``L`` is the Cholesky factor of ``P_prior`` (6×6), ``U_w`` the whitened eigenvectors (columns)
-    of ``L⁻¹ reduction L⁻ᵀ`` whose eigenvalue ``g`` is below ``τ / (1 + τ)`` (τ =
-    ``information_ratio``) and ``g_w`` those eigenvalues.
+    ``L`` is the Cholesky factor of ``P_prior`` (6×6); ``U_w`` the eigenvectors (columns) of the
+    whitened information ``Lᵀ I L`` whose eigenvalue λ (the information ratio along ``L u``) is below
+    τ = ``information_ratio``, and ``λ_w`` those eigenvalues.
     """
     L = np.linalg.cholesky(0.5 * (P_prior + P_prior.T))
-    A = np.linalg.solve(L, reduction)
-    W = np.linalg.solve(L, A.T).T
-    g, U = np.linalg.eigh(0.5 * (W + W.T))
-    weak = g < information_ratio / (1.0 + information_ratio)
-    return L, U[:, weak], np.clip(g[weak], 0.0, None)
+    W = L.T @ information @ L
+    lam, U = np.linalg.eigh(0.5 * (W + W.T))
+    weak = lam < information_ratio
+    return L, U[:, weak], np.clip(lam[weak], 0.0, None)
+
+
+def pose_information(Hv: Array, R: Array) -> Array:
+    """``Σ_j H_v,jᵀ R_j⁻¹ H_v,j``: the information the measurements ``(m, k)`` with pose Jacobians
+    ``Hv (m, k, 6)`` and noises ``R (m, k, k)`` carry on the pose relative to the map."""
+    return np.einsum("mki,mkj->ij", Hv, np.linalg.solve(R, Hv))
 
 
 class DoNoHarm:
@@ -103,18 +112,22 @@ class DoNoHarm:
             if not association.matches:
                 return update(state, association, measurements)
             self.screen(state, association, measurements)
+            if not association.matches:
+                return update(state, association, measurements)
             nv = state.vehicle_size
-            x0, P0 = state.x[:nv].copy(), state.P[:nv, :nv].copy()
+            *_, P0, info = self._linearized(state, association, measurements)
+            x0, P0 = state.x[:nv].copy(), P0.copy()
             records = update(state, association, measurements)
             if records:
-                self.project(state, x0, P0, motion)
+                self.project(state, x0, P0, info, motion)
             return records
 
         return guarded
 
     # ------------------------------------------------------------------------------------------
     def _linearized(self, state: SlamState, association: Association, measurements: Measurements):
-        """``L⁻¹ P_vz`` (6 × km), ``S`` (km × km) and ``ν`` (m, k) of the matches at the prior."""
+        """``P_vz`` (6 × km), ``S`` (km × km), ``ν`` (m, k), ``P_vv`` and the pose information of the
+        matches, linearized at the prior."""
         matches = association.matches
         ids = [lid for _, lid in matches]
         z, R = measurements.select([i for i, _ in matches])
@@ -136,16 +149,16 @@ class DoNoHarm:
         for j in range(m):
             S[j * k:(j + 1) * k, j * k:(j + 1) * k] += Rj[j]
         nu = self.observation.residual(z, self.observation(xv, xm))
-        return C[:nv], S, nu, state.P[:nv, :nv]
+        return C[:nv], S, nu, state.P[:nv, :nv], pose_information(Hv, Rj)
 
     def screen(self, state: SlamState, association: Association, measurements: Measurements) -> list[int]:
         """Turn into discards the matches that disagree beyond the gate along weak directions (worst
         first, the analysis redone after each); returns the measurements discarded."""
         dropped: list[int] = []
         while association.matches:
-            Cv, S, nu, Pvv = self._linearized(state, association, measurements)
+            Cv, S, nu, Pvv, info = self._linearized(state, association, measurements)
             m, k = nu.shape
-            L, Uw, _ = weak_directions(Pvv, Cv @ np.linalg.solve(S, Cv.T), self.information_ratio)
+            L, Uw, _ = weak_directions(Pvv, info, self.information_ratio)
             if Uw.shape[1] == 0:
                 break
             A = np.linalg.solve(L, Cv).reshape(Cv.shape[0], m, k)           # L⁻¹ P_vz_j
@@ -171,11 +184,12 @@ class DoNoHarm:
             dropped.append(i)
         return dropped
 
-    def project(self, state: SlamState, x0: Array, P0: Array, motion) -> None:
-        """Undo the update's pose correction along the weak directions and give them back their prior
-        variance (``P'_vv = P⁺_vv + L U_w diag(g_w) U_wᵀ Lᵀ``); see the module docstring."""
+    def project(self, state: SlamState, x0: Array, P0: Array, information: Array, motion) -> None:
+        """Undo the update's pose correction along the weak directions of ``information`` and add back
+        the variance the update took off there (``P'_vv = P⁺_vv + L U_w (U_wᵀ Ĝ U_w) U_wᵀ Lᵀ``, Ĝ the
+        whitened reduction); see the module docstring."""
         nv = state.vehicle_size
-        L, Uw, gw = weak_directions(P0, P0 - state.P[:nv, :nv], self.information_ratio)
+        L, Uw, _ = weak_directions(P0, information, self.information_ratio)
         self.last_weak = int(Uw.shape[1])
         if not self.last_weak:
             return
@@ -186,5 +200,7 @@ class DoNoHarm:
         x = x0 + dx - LU @ (Uw.T @ np.linalg.solve(L, dx))
         normalize = getattr(motion, "normalize", None)
         state.x[:nv] = normalize(x) if normalize is not None else x
-        Pvv = state.P[:nv, :nv] + (LU * gw) @ LU.T
+        G = P0 - state.P[:nv, :nv]
+        Gw = np.linalg.solve(L, np.linalg.solve(L, G).T).T       # L⁻¹ G L⁻ᵀ
+        Pvv = state.P[:nv, :nv] + LU @ (Uw.T @ Gw @ Uw) @ LU.T
         state.P[:nv, :nv] = 0.5 * (Pvv + Pvv.T)

@@ -57,7 +57,8 @@ class AssociationSettings:
         weak_information: τ of the do-no-harm update (:class:`~sigmaslam.slam.degenerate.DoNoHarm`):
             pose directions where a scan's matches carry less than τ times the prior's information
             are not moved by its update, and a match that disagrees beyond ``gate_probability``
-            along them is discarded; None: plain updates.
+            along them is discarded; None (the default): plain updates. See docs/noise.md for why
+            it is off by default (it costs the full campus loop accuracy).
     """
 
     gate_probability: float = 0.999
@@ -65,7 +66,7 @@ class AssociationSettings:
     extent_margin: float = 1.0
     max_normal_angle: float = 45.0
     prefilter_distance: float = 3.0
-    weak_information: float | None = 0.1
+    weak_information: float | None = None
 
     @property
     def gate(self) -> float:
