@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 from ..choices import ALIGNMENTS, ASSOCIATIONS, MODES, MOTIONS, ROBUST_KINDS, RULE_NAMES
 from ..datasets.range_image import SpinningLidar
+from ..datasets.sensor import SensorSettings
 from ..errors import ConfigError, ParameterError
 from ..features.extract import ExtractionSettings
 from ..pipeline.controls import OdometrySettings
@@ -239,6 +240,7 @@ class RunConfig:
     association: PlanarAssociationSettings = field(default_factory=PlanarAssociationSettings)
     map: RunMapSettings = field(default_factory=RunMapSettings)
     extraction: ExtractionSettings = field(default_factory=ExtractionSettings)
+    sensor: SensorSettings = field(default_factory=SensorSettings)
     data: RunDataSettings = field(default_factory=RunDataSettings)
     odometry: OdometrySettings = field(default_factory=OdometrySettings)
     execution: RunExecutionSettings = field(default_factory=RunExecutionSettings)
@@ -257,10 +259,12 @@ class RunConfig:
                             noise=dataclasses.replace(self.noise), association=self.association.gates())
 
     def extractor(self) -> Callable:
-        """The plane extractor with the ``[extraction]`` settings: ``scan -> list[PlaneFeature]``."""
+        """The plane extractor with the ``[extraction]`` settings and the ``[sensor]`` noise model:
+        ``scan -> list[PlaneFeature]``."""
         from ..features.extract import PlaneExtractor
 
-        return PlaneExtractor(self.extraction).extract
+        s = self.sensor
+        return PlaneExtractor(self.extraction, s.resolve, s.flatness_probability, s.weighted_fit).extract
 
 
 # --------------------------------------------------------------------------- slam2d
