@@ -286,3 +286,25 @@ def test_range_bands_are_the_sorted_bands_with_and_without_ties():
         assert len(got) == len(want) == bands
         for a, b in zip(want, got):
             np.testing.assert_array_equal(np.sort(a), np.sort(b))
+
+
+def test_ring_lidar_ground_is_found():
+    """A 16-ring spinning lidar over flat ground: the ground's grid windows span metres across
+    rings and centimetres along them (λ1/λ2 ≈ 1e-4), yet they fix a normal to well within the
+    noise, so the ground is one plane at the right height."""
+    rng = np.random.default_rng(3)
+    az = np.radians(np.arange(1800) * 0.2)
+    el = np.radians(np.linspace(-15.0, 15.0, 16))
+    A, EL = np.meshgrid(az, el, indexing="ij")
+    u = np.stack([np.cos(EL) * np.cos(A), np.cos(EL) * np.sin(A), np.sin(EL)], axis=-1).reshape(-1, 3)
+    h, sigma_r = 1.8, 0.03
+    down = u[:, 2] < -1e-6
+    r = np.where(down, h / np.maximum(-u[:, 2], 1e-12), np.inf)
+    valid = down & (r < 100.0)
+    pts = u[valid] * (r[valid] + sigma_r * rng.standard_normal(int(valid.sum())))[:, None]
+    planes = extract_planes(pts, (1800, 16), valid)
+    assert len(planes) == 1
+    g = planes[0]
+    np.testing.assert_allclose(np.abs(g.normal), [0, 0, 1], atol=np.radians(1.0))
+    assert g.d == pytest.approx(h, abs=0.05)
+    assert g.n_points >= 0.9 * valid.sum()

@@ -107,7 +107,13 @@ class ExtractionSettings:
         noise_bands: ... in this many range bands.
         min_noise: lower bound on σ_⊥ (m); it also absorbs the unevenness of real surfaces.
         local_rms_factor: a point is planar when its local rms ≤ factor · σ_⊥ ...
-        min_local_spread: ... and its neighbourhood is not a line: λ1/λ2 ≥ this.
+        min_local_spread: ... and its neighbourhood is not a line: λ1/λ2 ≥ this (k nearest
+            points: a metric neighbourhood that thin is a scan line) ...
+        grid_min_local_spread: ... or this for grid windows, only a guard against numerically
+            degenerate ones: a grid window's aspect ratio is the sensor's, not the surface's (on
+            a 16-ring lidar a ground window spans metres across rings and centimetres along
+            them, λ1/λ2 ≈ 1e-4), so there whether it fixes a normal is judged in units of the
+            noise alone (``σ_⊥ / sqrt(λ1)``, :func:`planar_points`).
         edge_angle: neighbouring planar points are joined when their normals differ by less ...
         edge_distance_factor: ... and each lies within factor · σ_⊥ of the other's local plane.
         max_rms_factor: a segment is one plane when its fit rms ≤ factor · σ_⊥ (else it is split).
@@ -118,7 +124,8 @@ class ExtractionSettings:
         merge_gap: ... and their points come within this distance of each other.
         grow_iterations: rounds of attaching unassigned neighbouring points to segments.
         min_points: smallest segment kept.
-        min_area: smallest convex-hull area kept (m²).
+        min_area: smallest convex-hull area kept (m²); the face of a crate (0.8 m², the hall
+            world) is kept.
         min_width: smallest in-plane width kept, ``sqrt(12 λ1 / N)`` (m): rejects poles and streaks.
         max_bending: largest share of a segment's residual variance that a quadratic surface in
             plane coordinates may explain: more means a curved surface (a tree crown, a car's
@@ -137,6 +144,7 @@ class ExtractionSettings:
     min_noise: float = 0.005
     local_rms_factor: float = 2.0
     min_local_spread: float = 0.002
+    grid_min_local_spread: float = 1e-5
     edge_angle: float = 12.0
     edge_distance_factor: float = 3.0
     max_rms_factor: float = 1.6
@@ -147,7 +155,7 @@ class ExtractionSettings:
     merge_gap: float = 1.0
     grow_iterations: int = 2
     min_points: int = 40
-    min_area: float = 1.0
+    min_area: float = 0.75
     min_width: float = 0.3
     max_bending: float = 0.3
     max_bending_amplitude: float = 0.7
@@ -159,6 +167,9 @@ class ExtractionSettings:
             raise ParameterError(f"ExtractionSettings.k_neighbours must be >= 4, got {self.k_neighbours}")
         if self.min_points < 3:
             raise ParameterError(f"ExtractionSettings.min_points must be >= 3, got {self.min_points}")
+        if not 0.0 <= self.grid_min_local_spread <= 1.0 or not 0.0 <= self.min_local_spread <= 1.0:
+            raise ParameterError(
+                "ExtractionSettings.min_local_spread and grid_min_local_spread must be in [0, 1]")
         for name in ("max_neighbour_distance", "edge_angle", "edge_distance_factor", "max_rms_factor",
                      "inlier_factor", "merge_angle", "merge_offset", "local_rms_factor",
                      "min_noise"):
@@ -221,25 +232,28 @@ def narrow_at_edges(
     """
     if params.window <= 3:
         return local
-    bad = np.flatnonzero(~planar_points(local, noise.along(local.normal), params))
+    bad = np.flatnonzero(~planar_points(local, noise.along(local.normal), params, grid=True))
     if len(bad) == 0:
         return local
     small = moments.planes(3, subset=bad)
-    ok = planar_points(small, noise.along(small.normal, bad), params) & (small.count >= 6)
+    ok = planar_points(small, noise.along(small.normal, bad), params, grid=True) & (small.count >= 6)
     for name in ("normal", "mean", "rms", "eigenvalues", "count"):
         getattr(local, name)[bad[ok]] = getattr(small, name)[ok]
     return local
 
 
-def planar_points(local: LocalPlanes, sigma: Array, params: ExtractionSettings) -> NDArray[np.bool_]:
+def planar_points(local: LocalPlanes, sigma: Array, params: ExtractionSettings,
+                  grid: bool = False) -> NDArray[np.bool_]:
     """Points whose neighbourhood is a plane: thin (rms ≤ factor · σ_⊥, ``sigma``) and not a line.
 
-    Not a line: ``λ1/λ2 ≥ min_local_spread`` and the normal is fixed to within twice
+    Not a line: ``λ1/λ2 ≥ min_local_spread`` (``grid_min_local_spread`` for grid windows,
+    ``grid``) and the normal is fixed to within twice
     ``max_normal_error`` (``σ_⊥ / sqrt(λ1)``), which lets elongated windows on walls seen at a
     grazing angle count while the points of a single scan line do not.
     """
     w = local.eigenvalues
-    spread = w[:, 1] >= params.min_local_spread * np.maximum(w[:, 2], 1e-300)
+    floor = params.grid_min_local_spread if grid else params.min_local_spread
+    spread = w[:, 1] >= floor * np.maximum(w[:, 2], 1e-300)
     fixed = sigma <= np.tan(np.radians(2.0 * params.max_normal_error)) * np.sqrt(w[:, 1])
     return (local.count >= 4) & (local.rms <= params.local_rms_factor * sigma) & spread & fixed
 
@@ -859,7 +873,7 @@ def extract_planes(
             return table[ids]
 
     sigma = noise.along(local.normal)
-    planar = planar_points(local, sigma, params)
+    planar = planar_points(local, sigma, params, grid=grid_shape is not None)
     if grid_shape is not None:                                              # step 3
         i, j = grid_coplanar_edges(p, local, planar, index, wrap, sigma, params)
     else:

@@ -7,7 +7,7 @@ the extractor is a multiple of ``σ_⊥`` (floored at ``min_noise``, which also 
 unevenness of real surfaces).
 
 ``σ_r(r)`` is either given (``σ_0 + k r``) or estimated per scan: points whose local plane faces
-the beam (``|nᵀu| ≥ 0.5``) are sorted by range and cut into bands of equal count; a band's σ_r is
+the beam (``|nᵀu| ≥ 0.25``) are sorted by range and cut into bands of equal count; a band's σ_r is
 a low quantile of ``rms_i / |nᵀu_i|`` (most points of a built scene lie on planes), corrected for
 the local fit's lost degrees of freedom, made non-decreasing with range and interpolated.
 """
@@ -26,7 +26,7 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 #: points whose local normal makes |nᵀu| at least this with the beam estimate σ_r
-FACING = 0.5
+FACING = 0.25
 
 
 def _range_bands(ids: IntArray, r: Array, bands: int) -> list[IntArray]:
