@@ -7,11 +7,15 @@ metres, and whose polygon is within ``max_gap`` metres of the measured hull (or,
 the measured centroid) in the plane's own 2D coordinates, so two walls on one infinite plane but far
 apart stay apart; among several, the smallest ``|Δd| + gap`` wins. Planes matching no true plane
 (clutter, a segment bridging a corner) get ``None``.
+
+:func:`map_truth` counts, for a finished run, the duplicate landmarks and the wrong matches against
+those labels.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -69,3 +73,88 @@ def label_planes(
                 best, best_score = int(ids[j]), score
         out.append(best)
     return out
+
+
+@dataclass
+class MapTruth:
+    """How a run's plane map compares with the true planes (:func:`map_truth`).
+
+    Attributes:
+        landmarks: landmarks in the final map (after merges).
+        true_planes: distinct true planes seen: the coplanar ``group`` s of ``world.json`` (one
+            infinite plane, however far apart its pieces) that some used measurement belongs to.
+        duplicates: ``landmarks − true_planes`` (negative: distinct planes shared a landmark).
+        wrong_matches: used measurements (``match`` or ``new``) whose true plane differs from the
+            majority true plane of their (final) landmark.
+        labelled: used measurements with a true plane; ``unlabelled``: without one (clutter, a
+            segment across an edge), left out of the counts above.
+        shared: landmarks whose measurements come from more than one true plane.
+        merges: landmark merges of the run.
+    """
+
+    landmarks: int
+    true_planes: int
+    duplicates: int
+    wrong_matches: int
+    labelled: int
+    unlabelled: int
+    shared: int
+    merges: int
+
+    @property
+    def landmarks_per_plane(self) -> float:
+        """``landmarks / true_planes`` (the acceptance asks ≤ 1.1)."""
+        return self.landmarks / self.true_planes if self.true_planes else float("nan")
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "landmarks_per_plane": self.landmarks_per_plane}
+
+
+def map_truth(
+    decisions: Sequence[dict],
+    merges: Sequence[dict],
+    truth: ArrayLike,
+    scans: ArrayLike,
+    world: dict,
+    n_landmarks: int,
+) -> MapTruth:
+    """Duplicates and wrong matches of a run against ``world.json``.
+
+    ``decisions`` is the association log (each used decision records ``z``, ``centroid``); each
+    used measurement is labelled with :func:`label_planes` at the true pose ``truth[k]`` of its
+    scan (``scans[k]`` the scan index), its landmark is followed through ``merges`` to the one it
+    ended in, and the true planes are compared as coplanar groups.
+    """
+    group = {int(p["id"]): int(p.get("group", p["id"])) for p in world.get("planes", [])}
+    into = {int(m["merged"]): int(m["landmark"]) for m in merges}
+
+    def final(lid: int) -> int:
+        while lid in into:
+            lid = into[lid]
+        return lid
+
+    k_of = {int(s): k for k, s in enumerate(np.asarray(scans, dtype=int))}
+    T = np.asarray(truth, dtype=float)
+    by_scan: dict[int, list[dict]] = {}
+    for d in decisions:
+        if d.get("kind") in ("match", "new") and d.get("landmark") is not None and int(d["scan"]) in k_of:
+            by_scan.setdefault(int(d["scan"]), []).append(d)
+    members: dict[int, list[int]] = {}
+    unlabelled = 0
+    for scan, ds in by_scan.items():
+        labels = label_planes([d["z"] for d in ds], [d["centroid"] for d in ds], T[k_of[scan]], world)
+        for d, lab in zip(ds, labels):
+            if lab is None:
+                unlabelled += 1
+            else:
+                members.setdefault(final(int(d["landmark"])), []).append(group.get(lab, lab))
+    wrong, shared, seen = 0, 0, set()
+    for labs in members.values():
+        values, counts = np.unique(labs, return_counts=True)
+        wrong += int(len(labs) - counts.max())
+        shared += int(len(values) > 1)
+        seen.update(int(v) for v in values)
+    return MapTruth(landmarks=int(n_landmarks), true_planes=len(seen),
+                    duplicates=int(n_landmarks) - len(seen), wrong_matches=wrong,
+                    labelled=sum(len(v) for v in members.values()), unlabelled=unlabelled,
+                    shared=shared, merges=len(merges))

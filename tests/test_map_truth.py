@@ -1,0 +1,50 @@
+"""Duplicates and wrong matches of a plane map against the true planes (reference/truth.map_truth)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sigmaslam.reference.truth import map_truth
+
+WORLD = {"planes": [
+    {"id": 0, "n": [0, 0, 1], "d": 0.0, "group": 0,
+     "polygon": [[-50, -50, 0], [50, -50, 0], [50, 50, 0], [-50, 50, 0]]},
+    # two façades on the infinite plane x = 10, far apart: one geometric plane (group 1)
+    {"id": 1, "n": [-1, 0, 0], "d": 10.0, "group": 1,
+     "polygon": [[10, 0, 0], [10, 5, 0], [10, 5, 5], [10, 0, 5]]},
+    {"id": 2, "n": [-1, 0, 0], "d": 10.0, "group": 1,
+     "polygon": [[10, 40, 0], [10, 45, 0], [10, 45, 5], [10, 40, 5]]},
+    {"id": 3, "n": [0, -1, 0], "d": 20.0, "group": 3,
+     "polygon": [[0, 20, 0], [5, 20, 0], [5, 20, 5], [0, 20, 5]]},
+]}
+
+GROUND = {"z": [0, 0, 1, 1.5], "centroid": [3, 0, -1.5]}       # sensor 1.5 m above the ground
+FACADE_A = {"z": [-1, 0, 0, 10.0], "centroid": [10, 2, 1]}
+FACADE_B = {"z": [-1, 0, 0, 10.0], "centroid": [10, 42, 1]}
+WALL = {"z": [0, -1, 0, 20.0], "centroid": [2, 20, 1]}
+CLUTTER = {"z": [0.6, 0.8, 0, 3.0], "centroid": [1, 1, 1]}
+
+
+def _d(scan, m, kind, lid, plane):
+    return {"scan": scan, "measurement": m, "kind": kind, "landmark": lid, **plane}
+
+
+def test_counts_duplicates_wrong_matches_and_coplanar_groups():
+    T = np.eye(4)
+    T[2, 3] = 1.5
+    truth = np.stack([T, T, T])
+    decisions = [
+        _d(0, 0, "new", 10, GROUND), _d(0, 1, "new", 11, FACADE_A), _d(0, 2, "new", 13, CLUTTER),
+        _d(1, 0, "match", 10, GROUND), _d(1, 1, "new", 12, FACADE_B),  # B: a duplicate of group 1
+        _d(1, 2, "match", 11, WALL),                                   # a wrong match
+        _d(2, 0, "match", 11, FACADE_A), _d(2, 1, "discard", None, WALL),
+        _d(2, 2, "extent", 10, GROUND),                                # neither used
+    ]
+    t = map_truth(decisions, [], truth, [0, 1, 2], WORLD, n_landmarks=4)
+    assert (t.labelled, t.unlabelled) == (6, 1)
+    assert t.true_planes == 3            # ground, the façade plane (one group), the wall
+    assert t.duplicates == 1 and t.wrong_matches == 1 and t.shared == 1
+    assert t.landmarks_per_plane == 4 / 3
+    # merging 12 into 11 removes the duplicate: the façade pieces share one landmark, not an error
+    merged = map_truth(decisions, [{"landmark": 11, "merged": 12}], truth, [0, 1, 2], WORLD, 3)
+    assert (merged.duplicates, merged.wrong_matches, merged.merges) == (0, 1, 1)
