@@ -138,3 +138,24 @@ def test_opposite_walls_at_equal_distance_are_not_confused():
     Pv = np.diag([0.05, 0.05, 0.01, 1e-4, 1e-4, 1e-3])
     res = run(x0, x0, Pv, pm, [0, 1], np.array([left, right]), feats)
     assert sorted(res.matches) == [(0, 1), (1, 0)]
+
+
+def test_world_point_covariance_is_the_first_order_spread_of_transferred_points():
+    """J P Jᵀ of R(x_v) q + p against the sample covariance of transferred points (small P: first
+    order holds; tolerance: the sample covariance's standard error, 5 σ)."""
+    from sigmaslam.geometry import rpy_to_matrix
+    from sigmaslam.slam.plane_association import world_point_covariance
+
+    rng = np.random.default_rng(4)
+    xv = np.array([3.0, -2.0, 0.5, 0.1, -0.2, 1.3])
+    A = rng.standard_normal((6, 6)) * 0.01
+    P = A @ A.T + np.diag([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5])
+    q = np.array([[8.0, 2.0, -1.0], [0.5, 12.0, 3.0]])
+    C = world_point_covariance(xv, P, q)
+    n = 40000
+    X = rng.multivariate_normal(xv, P, size=n)
+    W = np.einsum("nab,kb->nka", rpy_to_matrix(X[:, 3:6]), q) + X[:, None, :3]
+    for k in range(len(q)):
+        S = np.cov(W[:, k].T)
+        se = np.sqrt((C[k] ** 2 + np.outer(np.diag(C[k]), np.diag(C[k]))) / n)
+        assert np.all(np.abs(S - C[k]) <= 5 * se + 1e-3 * np.abs(C[k]).max())

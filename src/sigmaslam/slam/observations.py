@@ -73,13 +73,14 @@ class Measurements:
 class PredictedObservations:
     """The candidates of a step: ids, predicted measurements ``ẑ (L, k)`` and their joint covariance
     ``C (L·k, L·k)`` without ``R`` (None when the associator does not need them), the candidates'
-    means ``(L, n_m)`` and the predicted vehicle mean."""
+    means ``(L, n_m)``, the predicted vehicle mean and its covariance."""
 
     ids: list[int]
     zhat: Array | None = None
     C: Array | None = None
     landmarks: Array | None = None
     vehicle: Array | None = None
+    vehicle_cov: Array | None = None
 
 
 @dataclass

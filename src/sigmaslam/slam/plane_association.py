@@ -10,8 +10,13 @@ Three tests, in order, for every pair (measured plane i, landmark j):
 2. **Extent test.** The segment's centroid and hull are put in the world frame (eq 33) and then
    in 2D coordinates of the landmark's current plane. The pair passes when the centroid lies in the
    landmark's scatter ellipse (semi-axes ``√(3λ)``, the half-length of a uniform segment of
-   variance λ, grown by ``extent_margin``) or the two convex hulls are closer than
-   ``extent_margin``. Two walls on the same infinite plane but far apart fail this test.
+   variance λ, grown by the margin) or the two convex hulls are closer than the margin. The margin
+   is ``extent_margin`` plus the in-plane uncertainty of where the segment lands, from the
+   vehicle's covariance (``extent_pose_probability``): the segment's world centroid
+   ``R(x_v) c + p`` has covariance ``J P_vv Jᵀ`` (J its Jacobian in x_v), whose largest in-plane
+   standard deviation σ is scaled by ``sqrt(χ²₂(extent_pose_probability))``. A plane seen again
+   after drift is then re-found instead of mapped twice, while two walls on the same infinite
+   plane but farther apart than the pose uncertainty explains still fail this test.
 3. **One measurement per landmark per scan**: the Hungarian assignment on the negative
    log-likelihood ``d² + ln det S`` among the pairs that passed both tests (``d²`` alone would
    prefer the least certain landmark). A measurement that passed both tests only for landmarks
@@ -30,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from ..geometry import rpy_to_matrix
 from .association import Association, Decision
 from .observations import Measurements, PredictedObservations
 from .plane_map import PlaneMap, polygon_distance
@@ -49,7 +55,9 @@ class AssociationSettings:
             it (and overlaps the landmark's extent) is discarded as ambiguous rather than mapped
             twice.
         extent_margin: metres by which the scatter ellipse is grown and within which two hulls
-            count as touching (covers doorways, occlusion gaps and drift of the extents).
+            count as touching (covers doorways, occlusion gaps and drift of the extents) ...
+        extent_pose_probability: ... plus ``sqrt(χ²₂(p))`` in-plane standard deviations of the
+            segment's world position from the vehicle's covariance (None: the fixed margin).
         max_normal_angle: degrees; measured and predicted normals further apart never match.
         prefilter_distance: metres; landmarks whose predicted d differs more from every measured
             one (or whose normal is further than ``max_normal_angle``) are not candidates, which
@@ -59,6 +67,7 @@ class AssociationSettings:
     gate_probability: float = 0.999
     new_landmark_probability: float = 1.0 - 1e-6
     extent_margin: float = 1.0
+    extent_pose_probability: float | None = 0.999
     max_normal_angle: float = 45.0
     prefilter_distance: float = 3.0
 
@@ -103,6 +112,23 @@ def innovation_mahalanobis(z: Array, noises: Array, zhat: Array, C: Array,
     # the tangent projection is blind to a flipped normal (ν purely radial): such pairs never match
     facing = np.einsum("mi,li->ml", z[:, :3], zhat[:, :3]) > np.cos(np.deg2rad(max_normal_angle))
     return np.where(facing, d2, np.inf), np.linalg.slogdet(S3)[1]
+
+
+def world_point_covariance(xv: ArrayLike, vehicle_cov: ArrayLike, points: ArrayLike) -> Array:
+    """``(K, 3, 3)`` first-order covariances of the world points ``R(x_v) q_k + p`` (eq 33) for the
+    sensor-frame points ``q_k`` ``(K, 3)``, from the vehicle covariance ``P_vv`` (6 × 6, ``x_v =
+    [p, roll, pitch, yaw]``): ``J_k P_vv J_kᵀ`` with ``J_k = [I | ∂R/∂θ_i q_k]`` (the derivative
+    of the rotation by central differences of the angles)."""
+    xv = np.asarray(xv, dtype=float)
+    q = np.asarray(points, dtype=float).reshape(-1, 3)
+    h = 1e-6
+    steps = np.eye(3) * h
+    dR = (rpy_to_matrix(xv[3:6] + steps) - rpy_to_matrix(xv[3:6] - steps)) / (2 * h)  # (3, 3, 3)
+    J = np.zeros((len(q), 3, 6))
+    J[:, :, :3] = np.eye(3)
+    J[:, :, 3:] = np.einsum("iab,kb->kai", dR, q)
+    P = np.asarray(vehicle_cov, dtype=float)[:6, :6]
+    return np.einsum("kai,ij,kbj->kab", J, P, J)
 
 
 def plausible(z: Array, zhat: Array, max_normal_angle: float, max_distance: float) -> Array:
@@ -152,6 +178,7 @@ def associate_planes(
     C: ArrayLike,
     plane_map: PlaneMap,
     settings: AssociationSettings | None = None,
+    vehicle_cov: ArrayLike | None = None,
 ) -> Association:
     """Associate the measured planes of one scan with the landmarks (see the module docstring).
 
@@ -163,6 +190,9 @@ def associate_planes(
         zhat, C: predicted observations ``(L, 4)`` and joint covariance ``(4L, 4L)`` of the
             candidates (the engine's linearized ``predict_observations``, without R).
         plane_map: the landmark extents.
+        vehicle_cov: ``(6, 6)`` predicted vehicle covariance, which widens the extent test by the
+            uncertainty of where each segment lands (``extent_pose_probability``); None: the
+            fixed ``extent_margin``.
     """
     settings = settings or AssociationSettings()
     z = np.asarray(z, dtype=float).reshape(-1, 4)
@@ -176,11 +206,20 @@ def associate_planes(
     near = d2 <= settings.new_landmark_gate  # the wider gate: inside it, never a new landmark
     feasible = np.zeros((M, L), dtype=bool)  # gated and extents overlap
     nearby = np.zeros((M, L), dtype=bool)  # inside the wide gate and extents overlap
-    for i, j in zip(*np.nonzero(near)):
+    pairs = np.nonzero(near)
+    spread = None  # (M, 3, 3) covariances of the segments' world centroids
+    if vehicle_cov is not None and settings.extent_pose_probability is not None and len(pairs[0]):
+        spread = world_point_covariance(xv, vehicle_cov, [f.centroid for f in features])
+        scale = float(np.sqrt(chi2.ppf(settings.extent_pose_probability, 2)))
+    for i, j in zip(*pairs):
         feat = features[i]
         G, _, H = transfer_extent(xv, feat.centroid, feat.scatter, feat.hull)
         ext = plane_map.extents[landmark_ids[j]]
-        nearby[i, j] = extent_overlap(landmark_planes[j], ext, G, H, settings.extent_margin)[0]
+        margin = settings.extent_margin
+        if spread is not None:
+            Bt = tangent_basis(landmark_planes[j, :3])
+            margin += scale * float(np.sqrt(max(np.linalg.eigvalsh(Bt.T @ spread[i] @ Bt)[-1], 0.0)))
+        nearby[i, j] = extent_overlap(landmark_planes[j], ext, G, H, margin)[0]
     feasible = nearby & gated
 
     result = Association()
@@ -251,4 +290,4 @@ class PlaneGating:
     def __call__(self, predicted: PredictedObservations, measurements: Measurements) -> Association:
         return associate_planes(predicted.vehicle, list(measurements.features), measurements.z,
                                 measurements.R, predicted.ids, predicted.landmarks, predicted.zhat,
-                                predicted.C, self.map, self.settings)
+                                predicted.C, self.map, self.settings, predicted.vehicle_cov)

@@ -132,13 +132,15 @@ class SlamStep:
         ids = self.associator.candidates(state, measurements)
         nv = state.vehicle_size
         vehicle = np.array(state.x[..., :nv])
+        vehicle_cov = np.array(state.P[..., :nv, :nv])
         if not ids:
             k = self.engine.observation.measurement_size
             n_m = self.engine.observation.landmark_size
-            return PredictedObservations([], np.zeros((0, k)), np.zeros((0, 0)), np.zeros((0, n_m)), vehicle)
+            return PredictedObservations([], np.zeros((0, k)), np.zeros((0, 0)), np.zeros((0, n_m)), vehicle,
+                                         vehicle_cov)
         zhat, C = self.engine.predict_observations(state, ids)
         landmarks = np.array([state.x[state.landmark_slice(lid)] for lid in ids])
-        return PredictedObservations(ids, zhat, C, landmarks, vehicle)
+        return PredictedObservations(ids, zhat, C, landmarks, vehicle, vehicle_cov)
 
     def associate(self, predicted: PredictedObservations, measurements: Measurements) -> Association:
         """One decision per measurement (see :mod:`sigmaslam.slam.association`)."""
