@@ -106,8 +106,9 @@ class PlanarAssociationSettings(AssociationSettings):
     """``[association]`` of ``run``: the plane association gates (:class:`AssociationSettings`)
     and which planes and landmarks take part."""
 
-    sensor_range: float = _SLAM.sensor_range
-    """Landmarks whose extent is farther than this (m) are not candidates."""
+    sensor_range: float | None = _SLAM.sensor_range
+    """Landmarks whose extent is farther than this (m) are not candidates; none: the scan's reach
+    (its farthest plane point plus extent_margin)."""
     min_points: int = _SLAM.min_points
     """Measured planes with fewer points are ignored."""
 

@@ -111,7 +111,7 @@ class SlamSettings:
         sequential: update one landmark at a time (re-linearizing in between) instead of one
             stacked update per scan (the default: as accurate on the campus, and faster).
         sensor_range: landmarks whose extent is farther than this (m) are not association
-            candidates.
+            candidates; None: the scan's reach (its farthest plane point, ``scan_reach``).
         merge_probability: merge two landmarks that are the same plane at this χ²₃ probability
             (:class:`~sigmaslam.slam.plane_merging.PlaneMerging`); None: never merge.
         min_points: measured planes with fewer points are ignored.
@@ -125,7 +125,7 @@ class SlamSettings:
     n_min: int | None = None
     eps: float | None = None
     sequential: bool = False
-    sensor_range: float = 40.0
+    sensor_range: float | None = None
     min_points: int = 0
     merge_probability: float | None = None
     noise: NoiseSettings = field(default_factory=NoiseSettings)

@@ -254,17 +254,33 @@ def associate_planes(
     return result
 
 
+def scan_reach(features: list) -> float:
+    """The farthest distance from the sensor of any measured plane: its hull's farthest vertex (its
+    centroid when it has no hull); 0 without planes."""
+    far = 0.0
+    for f in features:
+        hull = getattr(f, "hull", None)
+        pts = np.asarray(hull, dtype=float).reshape(-1, 3) if hull is not None and len(hull) else None
+        if pts is None:
+            pts = np.asarray(f.centroid, dtype=float).reshape(1, 3)
+        far = max(far, float(np.sqrt(np.max(np.einsum("ki,ki->k", pts, pts)))))
+    return far
+
+
 class PlaneGating:
     """The associator of planar SLAM (:func:`associate_planes`) for a :class:`~sigmaslam.slam.step.SlamStep`.
 
     Candidates are the landmarks whose extent comes within ``sensor_range`` of the vehicle's
     position and that :func:`plausible` keeps for some measured plane (from the means only).
+    ``sensor_range`` None: the scan's own reach, the farthest hull vertex (or centroid) of its
+    measured planes plus ``extent_margin``, so a far façade a long-range lidar sees is compared with
+    its landmark whatever the sensor.
     """
 
     uses_moments = True
 
     def __init__(self, observation, plane_map: PlaneMap, settings: AssociationSettings | None = None,
-                 sensor_range: float = 40.0):
+                 sensor_range: float | None = None):
         self.observation = observation
         self.map = plane_map
         self.settings = settings or AssociationSettings()
@@ -275,9 +291,12 @@ class PlaneGating:
         if not ids:
             return []
         p = state.x[:3]
+        reach = self.sensor_range
+        if reach is None:
+            reach = scan_reach(measurements.features) + self.settings.extent_margin
         centres = np.array([self.map.extents[lid].centroid for lid in ids])
         radii = np.array([self.map.extents[lid].radius for lid in ids])
-        near = np.linalg.norm(centres - p, axis=1) - radii <= self.sensor_range
+        near = np.linalg.norm(centres - p, axis=1) - radii <= reach
         ids = [lid for lid, ok in zip(ids, near) if ok]
         if not ids:
             return []
