@@ -11,8 +11,8 @@ Three tests, in order, for every pair (measured plane i, landmark j):
    in 2D coordinates of the landmark's current plane. The pair passes when the centroid lies in the
    landmark's scatter ellipse (semi-axes ``√(3λ)``, the half-length of a uniform segment of
    variance λ, grown by the margin) or the two convex hulls are closer than the margin. The margin
-   is ``extent_margin`` plus the in-plane uncertainty of where the segment lands, from the
-   vehicle's covariance (``extent_pose_probability``): the segment's world centroid
+   is ``extent_margin``, optionally plus the in-plane uncertainty of where the segment lands, from
+   the vehicle's covariance (``extent_pose_probability``, off by default): the segment's world centroid
    ``R(x_v) c + p`` has covariance ``J P_vv Jᵀ`` (J its Jacobian in x_v), whose largest in-plane
    standard deviation σ is scaled by ``sqrt(χ²₂(extent_pose_probability))``. A plane seen again
    after drift is then re-found instead of mapped twice, while two walls on the same infinite
@@ -57,7 +57,9 @@ class AssociationSettings:
         extent_margin: metres by which the scatter ellipse is grown and within which two hulls
             count as touching (covers doorways, occlusion gaps and drift of the extents) ...
         extent_pose_probability: ... plus ``sqrt(χ²₂(p))`` in-plane standard deviations of the
-            segment's world position from the vehicle's covariance (None: the fixed margin).
+            segment's world position from the vehicle's covariance (None, the default: the fixed
+            margin; 0.999 cost the campus 0.19 m of maximum error at seed 0 and changed nothing on
+            the urban world, docs/benchmarks.md "duplicates").
         max_normal_angle: degrees; measured and predicted normals further apart never match.
         prefilter_distance: metres; landmarks whose predicted d differs more from every measured
             one (or whose normal is further than ``max_normal_angle``) are not candidates, which
@@ -67,7 +69,7 @@ class AssociationSettings:
     gate_probability: float = 0.999
     new_landmark_probability: float = 1.0 - 1e-6
     extent_margin: float = 1.0
-    extent_pose_probability: float | None = 0.999
+    extent_pose_probability: float | None = None
     max_normal_angle: float = 45.0
     prefilter_distance: float = 3.0
 
