@@ -45,6 +45,8 @@ def test_counts_duplicates_wrong_matches_and_coplanar_groups():
     assert t.true_planes == 3            # ground, the façade plane (one group), the wall
     assert t.duplicates == 1 and t.wrong_matches == 1 and t.shared == 1
     assert t.landmarks_per_plane == 4 / 3
+    assert (t.clutter_landmarks, t.extra_landmarks) == (1, 1)   # landmark 13; 12 maps group 1 again
     # merging 12 into 11 removes the duplicate: the façade pieces share one landmark, not an error
     merged = map_truth(decisions, [{"landmark": 11, "merged": 12}], truth, [0, 1, 2], WORLD, 3)
     assert (merged.duplicates, merged.wrong_matches, merged.merges) == (0, 1, 1)
+    assert (merged.clutter_landmarks, merged.extra_landmarks) == (1, 0)

@@ -113,4 +113,5 @@ if __name__ == "__main__":
               f"| {_f(r['oracle_mean'])} / {_f(r['oracle_max'])} | {_f(r['ratio_max'])} "
               f"| {_f(r['odometry_mean'], '.1f')} / {_f(r['odometry_max'], '.1f')} "
               f"| {t.landmarks} | {t.true_planes} | {t.landmarks_per_plane:.2f} | {t.duplicates} "
+              f"({t.extra_landmarks} + {t.clutter_landmarks}) "
               f"| {t.wrong_matches} / {t.labelled} | {t.merges} |")

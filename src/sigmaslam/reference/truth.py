@@ -90,6 +90,10 @@ class MapTruth:
             segment across an edge), left out of the counts above.
         shared: landmarks whose measurements come from more than one true plane.
         merges: landmark merges of the run.
+        clutter_landmarks: landmarks none of whose used measurements has a true plane (car bodies,
+            segments across an edge): part of ``duplicates``, not a plane mapped twice.
+        extra_landmarks: landmarks beyond the first of each true plane (by majority): the planes
+            mapped twice.
     """
 
     landmarks: int
@@ -100,6 +104,8 @@ class MapTruth:
     unlabelled: int
     shared: int
     merges: int
+    clutter_landmarks: int = 0
+    extra_landmarks: int = 0
 
     @property
     def landmarks_per_plane(self) -> float:
@@ -140,21 +146,26 @@ def map_truth(
         if d.get("kind") in ("match", "new") and d.get("landmark") is not None and int(d["scan"]) in k_of:
             by_scan.setdefault(int(d["scan"]), []).append(d)
     members: dict[int, list[int]] = {}
+    used: set[int] = set()
     unlabelled = 0
     for scan, ds in by_scan.items():
         labels = label_planes([d["z"] for d in ds], [d["centroid"] for d in ds], T[k_of[scan]], world)
         for d, lab in zip(ds, labels):
+            used.add(final(int(d["landmark"])))
             if lab is None:
                 unlabelled += 1
             else:
                 members.setdefault(final(int(d["landmark"])), []).append(group.get(lab, lab))
     wrong, shared, seen = 0, 0, set()
+    majority: dict[int, int] = {}
     for labs in members.values():
         values, counts = np.unique(labs, return_counts=True)
+        majority[int(values[np.argmax(counts)])] = majority.get(int(values[np.argmax(counts)]), 0) + 1
         wrong += int(len(labs) - counts.max())
         shared += int(len(values) > 1)
         seen.update(int(v) for v in values)
     return MapTruth(landmarks=int(n_landmarks), true_planes=len(seen),
                     duplicates=int(n_landmarks) - len(seen), wrong_matches=wrong,
                     labelled=sum(len(v) for v in members.values()), unlabelled=unlabelled,
-                    shared=shared, merges=len(merges))
+                    shared=shared, merges=len(merges), clutter_landmarks=len(used - set(members)),
+                    extra_landmarks=sum(c - 1 for c in majority.values()))
