@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sigmaslam.features.plane import PlaneFeature
 from sigmaslam.geometry import rpy_to_matrix
@@ -159,3 +160,18 @@ def test_world_point_covariance_is_the_first_order_spread_of_transferred_points(
         S = np.cov(W[:, k].T)
         se = np.sqrt((C[k] ** 2 + np.outer(np.diag(C[k]), np.diag(C[k]))) / n)
         assert np.all(np.abs(S - C[k]) <= 5 * se + 1e-3 * np.abs(C[k]).max())
+
+
+def test_scan_reach_is_the_farthest_plane_point():
+    """The association's default candidate range: the farthest hull vertex of the scan's planes
+    (the centroid for a plane without a hull), whatever the sensor."""
+    from types import SimpleNamespace
+
+    from sigmaslam.slam.plane_association import scan_reach
+
+    far_wall = SimpleNamespace(centroid=np.array([60.0, 0.0, 2.0]),
+                               hull=np.array([[60.0, -30.0, 0.0], [60.0, 30.0, 0.0], [60.0, 0.0, 80.0]]))
+    no_hull = SimpleNamespace(centroid=np.array([0.0, 3.0, 4.0]), hull=None)
+    assert scan_reach([far_wall, no_hull]) == pytest.approx(100.0)
+    assert scan_reach([no_hull]) == pytest.approx(5.0)
+    assert scan_reach([]) == 0.0
