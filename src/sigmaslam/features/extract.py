@@ -124,8 +124,8 @@ class ExtractionSettings:
         merge_gap: ... and their points come within this distance of each other.
         grow_iterations: rounds of attaching unassigned neighbouring points to segments.
         min_points: smallest segment kept.
-        min_area: smallest convex-hull area kept (m²); the face of a crate (0.8 m², the hall
-            world) is kept.
+        min_area: smallest convex-hull area kept (m²). 0.75 would keep the hall world's crate
+            faces (0.8 m²) but moved the three real 3DTK indoor scans 0.48 m off their odometry.
         min_width: smallest in-plane width kept, ``sqrt(12 λ1 / N)`` (m): rejects poles and streaks.
         max_bending: largest share of a segment's residual variance that a quadratic surface in
             plane coordinates may explain: more means a curved surface (a tree crown, a car's
@@ -155,7 +155,7 @@ class ExtractionSettings:
     merge_gap: float = 1.0
     grow_iterations: int = 2
     min_points: int = 40
-    min_area: float = 0.75
+    min_area: float = 1.0
     min_width: float = 0.3
     max_bending: float = 0.3
     max_bending_amplitude: float = 0.7
