@@ -15,6 +15,7 @@ BENCHMARKS: dict[str, str] = {
     "long": "long_sequence",
     "planar3d": "planar3d",
     "planes": "planes",
+    "realdata": "realdata",
     "reference": "reference",
     "slam2d": "slam2d",
 }

@@ -61,22 +61,38 @@ def summary_table(rows: list[tuple[str, dict]]) -> str:
               help="Also solve with the ground-truth association (synthetic campus world.json; 2D: log ids).")
 @click.option("--dataset", type=click.Path(exists=True, path_type=Path), default=None,
               help="The run's dataset (3D) or log (2D) if it moved since the run.")
+@click.option("--robust", type=click.Choice(("huber", "cauchy", "tukey")), default=None,
+              help="M-estimator on the measurement factors (GTSAM noiseModel.Robust); written to "
+                   "RUN_DIR/reference_KIND/.")
+@click.option("--robust-k", type=float, default=None,
+              help="Its threshold in σ of the factor's whitened error  "
+                   "[huber 1.345, cauchy 2.3849, tukey 4.6851]")
+@click.option("--robot", type=int, default=None,
+              help="The robot of a 2D run on an MRCLAM folder, if the run did not record it.")
 def reference(run_dirs: tuple[Path, ...], incremental: bool, true_association: bool,
-              dataset: Path | None) -> None:
+              dataset: Path | None, robust: str | None, robust_k: float | None, robot: int | None) -> None:
     """Batch smoothing reference (GTSAM) of finished runs: the same problem as one least-squares solve.
 
     RUN_DIRS are folders written by `sigmaslam run` (planar 3D), by `sigmaslam run --filters ...`
     (every filter's folder) or by `sigmaslam slam2d`. Writes RUN_DIR/reference/ (trajectory, map,
     reference.json) and adds the reference errors, the ratios filter / reference and the run times to
-    RUN_DIR/metrics.json. Needs the optional extra: pip install 'sigmaslam[gtsam]'.
+    RUN_DIR/metrics.json. With --robust the measurement factors get that M-estimator (the noise is
+    still the run's) and the results go to RUN_DIR/reference_KIND/ and metrics.json's
+    "reference_KIND". Needs the optional extra: pip install 'sigmaslam[gtsam]'.
     """
+    from ..errors import ParameterError
     from ..reference import reference_run
-    from ..reference.smoother import gtsam_module
+    from ..reference.folder import reference_name
+    from ..reference.smoother import RobustKernel, gtsam_module
 
+    if robust is None and robust_k is not None:
+        raise ParameterError("--robust-k needs --robust huber|cauchy|tukey")
+    kernel = None if robust is None else RobustKernel(robust, robust_k)
     gtsam_module()  # fail early, with the extra's name, before any work
     rows = []
     for d in _run_dirs(run_dirs):
-        s = reference_run(d, incremental=incremental, true_association=true_association, dataset=dataset)
+        s = reference_run(d, incremental=incremental, true_association=true_association, dataset=dataset,
+                          robust=kernel, robot=robot)
         rows.append((d.name, s))
-        click.echo(f"{d}: reference written to {d / 'reference'}")
+        click.echo(f"{d}: reference written to {d / reference_name(kernel)}")
     click.echo(summary_table(rows))

@@ -93,7 +93,7 @@ def slam2d(ctx: click.Context, log: Path | None, filter_: str | None, associatio
                                                                                       total=total))
     metrics = evaluate_slam2d(data, result)
     folder = write_slam2d_outputs(out, data, result, metrics, figures=config.outputs.figures,
-                                  config_toml=dump_text(config, "slam2d"))
+                                  config_toml=dump_text(config, "slam2d"), robot=robot)
     n_lm = len(result.landmark_ids)
     click.echo(f"{settings.filter} on {log.name}: {result.times.size} steps, {n_lm} landmarks, "
                f"{result.runtime:.2f} s filter time")

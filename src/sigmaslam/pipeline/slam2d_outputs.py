@@ -27,13 +27,15 @@ def write_tum_planar(path: str | os.PathLike[str], times: Array, poses: Array) -
 
 
 def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2DResult,
-                         metrics: dict | None, figures: bool = True, config_toml: str | None = None) -> Path:
+                         metrics: dict | None, figures: bool = True, config_toml: str | None = None,
+                         robot: int | None = None) -> Path:
     """Write the result folder atomically and return its path.
 
     Contents: ``trajectory.tum`` (z = 0), ``map.json``, ``associations.json``, ``settings.json``,
     ``health.json`` (covariance repairs and the NIS divergence check), ``metrics.json`` when the log
     has truth, ``figures/*.png``, and ``config.toml`` (the resolved configuration) when
-    ``config_toml`` is given.
+    ``config_toml`` is given. ``robot``: the robot of an MRCLAM folder (recorded in ``settings.json``
+    so the run can be re-joined with its log).
     """
     with atomic_output_dir(out) as tmp:
         write_tum_planar(tmp / "trajectory.tum", result.times, result.poses)
@@ -43,7 +45,8 @@ def write_slam2d_outputs(out: str | os.PathLike[str], log: Log2D, result: Slam2D
         _dump(tmp / "map.json", {"frame": "log world frame, metres", "landmarks": landmarks,
                                  "final_vehicle": final})
         _dump(tmp / "associations.json", result.associations)
-        _dump(tmp / "settings.json", {"log": log.source, **result.settings,
+        robot_key = {} if robot is None else {"robot": int(robot)}
+        _dump(tmp / "settings.json", {"log": log.source, **robot_key, **result.settings,
                                       "runtime_s": result.runtime, "n_steps": int(result.times.size),
                                       "n_observations": result.n_observations,
                                       "software": software_versions()})

@@ -12,7 +12,10 @@ Written (atomically): ``RUN_DIR/reference/`` with ``trajectory.tum`` (batch, fil
 ``map.json``, ``trajectory_isam2.tum`` and ``trajectory_isam2_online.tum`` (``incremental``),
 ``trajectory_true_association.tum`` and ``map_true_association.json`` (``true_association``), and
 ``reference.json``; the same summary is added to ``RUN_DIR/metrics.json`` under ``"reference"``
-(the file is rewritten through a temporary file and a rename) when the run has one.
+(the file is rewritten through a temporary file and a rename) when the run has one. With a robust
+kernel (:class:`~sigmaslam.reference.smoother.RobustKernel`) the folder and the key are
+``reference_KIND`` (e.g. ``reference_huber``), so the Gaussian and the robust reference of one run
+sit side by side.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..datasets import open_dataset
-from ..datasets.log2d import read_log2d
+from ..datasets.logs import open_log2d
 from ..datasets.trajectory import read_tum, write_tum
 from ..errors import InputError, ParameterError
 from ..geometry import state_to_pose
@@ -37,7 +40,7 @@ from ..pipeline.slam2d_outputs import write_tum_planar
 from .evaluate import error_ratios, pose2_errors, pose_errors
 from .log2d import log_problem
 from .runs import filter_association_problem, follow_merges, logged, true_association_problem
-from .smoother import SmoothingResult, gtsam_module, solve_2d, solve_planar
+from .smoother import RobustKernel, SmoothingResult, gtsam_module, solve_2d, solve_planar
 
 Array = NDArray[np.float64]
 Progress = Callable[[str, int, int | None], None]
@@ -108,13 +111,18 @@ def _solve_block(result: SmoothingResult, n_poses: int) -> dict:
     return block
 
 
-def _update_metrics(run_dir: Path, block: dict) -> bool:
-    """Add ``block`` as ``metrics.json["reference"]`` (rewritten atomically); False if there is none."""
+def reference_name(robust: RobustKernel | None) -> str:
+    """The output folder and ``metrics.json`` key: ``reference``, or ``reference_KIND`` when robust."""
+    return "reference" if robust is None else f"reference_{robust.kind}"
+
+
+def _update_metrics(run_dir: Path, block: dict, key: str = "reference") -> bool:
+    """Add ``block`` as ``metrics.json[key]`` (rewritten atomically); False if there is none."""
     path = run_dir / "metrics.json"
     if not path.is_file():
         return False
     metrics = _read_json(path)
-    metrics["reference"] = block
+    metrics[key] = block
     tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
     try:
         tmp.write_text(json.dumps(metrics, indent=1, allow_nan=True) + "\n", encoding="utf-8")
@@ -139,8 +147,10 @@ def planar_reference(
     dataset: str | os.PathLike[str] | None = None,
     sequence: list | None = None,
     progress: Progress | None = None,
+    robust: RobustKernel | None = None,
 ) -> dict:
-    """The batch reference of a planar run folder; writes ``RUN_DIR/reference/`` and returns the summary.
+    """The batch reference of a planar run folder; writes ``RUN_DIR/reference/`` (robust:
+    ``RUN_DIR/reference_KIND/``, the plane factors with that M-estimator) and returns the summary.
 
     The measurements come from the association log. ``sequence`` (the run's
     :class:`~sigmaslam.pipeline.scans.ScanPlanes`) or, for a log that does not record them, a
@@ -176,11 +186,12 @@ def planar_reference(
     source = str(run_dir / "associations.jsonl")
     problem = filter_association_problem(odometry, scans, x_vehicle, landmarks, decisions, settings,
                                          sequence=sequence, source=source)
-    batch = solve_planar(problem, "batch")
+    batch = solve_planar(problem, "batch", robust=robust)
     filter_poses = state_to_pose(np.asarray(x_vehicle, dtype=float))
     summary: dict = {"gtsam": gtsam_version(), "filter": info.get("filter"),
                      "n_scans": len(scans),
-                     "filter_ms_per_scan": info.get("summary", {}).get("filter_ms_per_scan")}
+                     "filter_ms_per_scan": info.get("summary", {}).get("filter_ms_per_scan"),
+                     "robust": None if robust is None else robust.to_dict()}
     fa = {"n_landmarks": len(batch.landmarks), "n_plane_factors": problem.n_measurements,
           "dropped": problem.dropped, "batch": _solve_block(batch, problem.n_poses)}
     if truth is not None:
@@ -189,7 +200,7 @@ def planar_reference(
         fa["ratio_filter_to_batch"] = error_ratios(summary["filter_errors"], fa["batch"])
     isam = None
     if incremental:
-        isam = solve_planar(problem, "isam2")
+        isam = solve_planar(problem, "isam2", robust=robust)
         fa["isam2"] = _solve_block(isam, problem.n_poses)
         if truth is not None:
             fa["isam2"].update(pose_errors(isam.poses, truth))
@@ -206,7 +217,7 @@ def planar_reference(
         world = _read_json(world_file)
         tproblem = true_association_problem(odometry, scans, x_vehicle, decisions, truth, world, settings,
                                             sequence=sequence, source=source)
-        true_res = solve_planar(tproblem, "batch")
+        true_res = solve_planar(tproblem, "batch", robust=robust)
         ta = {"n_landmarks": len(true_res.landmarks), "n_plane_factors": tproblem.n_measurements,
               "dropped": tproblem.dropped, "batch": _solve_block(true_res, tproblem.n_poses)}
         ta["batch"].update(pose_errors(true_res.poses, truth))
@@ -219,7 +230,8 @@ def planar_reference(
                 "planes": [{"id": int(j), "normal": m[:3].tolist(), "d": float(m[3])}
                            for j, m in sorted(res.landmarks.items())]}
 
-    with atomic_output_dir(run_dir / "reference") as tmp:
+    name = reference_name(robust)
+    with atomic_output_dir(run_dir / name) as tmp:
         write_tum(tmp / "trajectory.tum", batch.poses, stamps)
         (tmp / "map.json").write_text(json.dumps(planes_json(batch, "filter"), indent=1) + "\n",
                                       encoding="utf-8")
@@ -231,7 +243,7 @@ def planar_reference(
             (tmp / "map_true_association.json").write_text(
                 json.dumps(planes_json(true_res, "true"), indent=1) + "\n", encoding="utf-8")
         (tmp / "reference.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-    _update_metrics(run_dir, summary)
+    _update_metrics(run_dir, summary, name)
     return summary
 
 
@@ -242,12 +254,19 @@ def log2d_reference(
     incremental: bool = False,
     true_association: bool = False,
     dataset: str | os.PathLike[str] | None = None,
+    robust: RobustKernel | None = None,
+    robot: int | None = None,
 ) -> dict:
-    """The batch reference of a ``sigmaslam slam2d`` run folder (see :mod:`sigmaslam.reference.log2d`)."""
+    """The batch reference of a ``sigmaslam slam2d`` run folder (see :mod:`sigmaslam.reference.log2d`),
+    with the run's own noise (its ``settings.json``); ``robust``: the range-bearing factors with that
+    M-estimator, written to ``RUN_DIR/reference_KIND/``. An MRCLAM run's robot is read from
+    ``settings.json`` (``robot`` overrides it, for runs that did not record it)."""
     gtsam_module()
     run_dir = Path(run_dir)
     settings = _read_json(run_dir / "settings.json")
-    log = read_log2d(_resolve(str(settings.get("log", "")), run_dir, dataset, "log"))
+    robot = robot if robot is not None else settings.get("robot")
+    log = open_log2d(_resolve(str(settings.get("log", "")), run_dir, dataset, "log"),
+                     robot=None if robot is None else int(robot))
     times, T = read_tum(run_dir / "trajectory.tum")
     filter_xy = np.stack([T[:, 0, 3], T[:, 1, 3], np.arctan2(T[:, 1, 0], T[:, 0, 0])], axis=1)
     lm_rows = _read_json(run_dir / "map.json").get("landmarks", [])
@@ -255,14 +274,15 @@ def log2d_reference(
     association = "true" if true_association else "filter"
     problem = log_problem(log, settings, times, filter_xy,
                           landmarks if settings.get("association") == "known" else None, association)
-    batch = solve_2d(problem, "batch")
+    batch = solve_2d(problem, "batch", robust=robust)
     summary: dict = {"gtsam": gtsam_version(), "filter": settings.get("filter"),
                      "n_steps": len(times), "association": association,
+                     "robust": None if robust is None else robust.to_dict(),
                      "filter_ms_per_step": 1e3 * float(settings.get("runtime_s", float("nan")))
                      / max(len(times), 1)}
     block = {"n_landmarks": len(batch.landmarks), "n_observation_factors": len(problem.obs_pose),
              "batch": _solve_block(batch, problem.n_poses)}
-    isam = solve_2d(problem, "isam2") if incremental else None
+    isam = solve_2d(problem, "isam2", robust=robust) if incremental else None
     if isam is not None:
         block["isam2"] = _solve_block(isam, problem.n_poses)
     if log.has_truth:
@@ -275,7 +295,8 @@ def log2d_reference(
             block["isam2"]["online"] = pose2_errors(isam.online_poses[idx], log.truth_pose)
     summary[f"{association}_association"] = block
     summary = json_safe(summary)
-    with atomic_output_dir(run_dir / "reference") as tmp:
+    name = reference_name(robust)
+    with atomic_output_dir(run_dir / name) as tmp:
         write_tum_planar(tmp / "trajectory.tum", times, batch.poses[1:])
         if isam is not None:
             write_tum_planar(tmp / "trajectory_isam2.tum", times, isam.poses[1:])
@@ -284,13 +305,14 @@ def log2d_reference(
         (tmp / "map.json").write_text(json.dumps({"frame": "log world frame, metres", "landmarks": lms},
                                                  indent=1) + "\n", encoding="utf-8")
         (tmp / "reference.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-    _update_metrics(run_dir, summary)
+    _update_metrics(run_dir, summary, name)
     return summary
 
 
 def reference_run(run_dir: str | os.PathLike[str], **kwargs) -> dict:
     """:func:`planar_reference` or :func:`log2d_reference`, whichever the folder is."""
     if run_kind(run_dir) == "planar":
+        kwargs.pop("robot", None)
         return planar_reference(run_dir, **kwargs)
     kwargs.pop("sequence", None)
     kwargs.pop("progress", None)

@@ -28,6 +28,13 @@ after step k is the *online* (causal) estimate.
 2D (:func:`solve_2d`): ``Pose2`` poses, ``Point2`` landmarks, ``BetweenFactorPose2`` increments and
 ``BearingRangeFactor2D`` range-bearing observations; the same two solvers.
 
+Robust option (:class:`RobustKernel`): the measurement factors (range-bearing, planes) get GTSAM's
+``noiseModel.Robust`` around their Gaussian model, an M-estimator (Huber, Cauchy or Tukey) of the
+Mahalanobis norm ``r = ‖R^{-1/2} e‖`` of each factor's whitened error, with its threshold ``k`` in
+those σ units: the cost ``½r²`` becomes ``ρ(r)`` (Huber: ``½r²`` for ``r ≤ k``, ``k r − ½k²``
+beyond), so a measurement far off its prediction pulls with a bounded force. The prior and the
+odometry stay Gaussian. Levenberg-Marquardt then solves the iteratively reweighted problem.
+
 GTSAM is imported lazily (:func:`gtsam_module`): without it a :class:`~sigmaslam.errors.MissingExtraError`
 names the extra to install.
 """
@@ -51,6 +58,47 @@ SOLVERS = ("batch", "isam2")
 #: variance added to every tangent covariance (keeps singular increments, e.g. a unicycle that
 #: cannot slide sideways, usable as a Gaussian noise model)
 COVARIANCE_FLOOR = 1e-12
+
+
+#: the M-estimators of :class:`RobustKernel` and their default thresholds ``k`` (in σ): the usual
+#: 95 %-efficiency constants at the normal for a scalar residual
+ROBUST_KINDS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851}
+
+
+@dataclass(frozen=True)
+class RobustKernel:
+    """An M-estimator for the measurement factors: ``kind`` (``huber``, ``cauchy``, ``tukey``) and
+    its threshold ``k`` in units of the factor's σ (``None``: the kind's default of
+    :data:`ROBUST_KINDS`, 1.345 for Huber). Applied by GTSAM to the norm of the whole whitened
+    error of a factor (both components of a range-bearing factor together)."""
+
+    kind: str = "huber"
+    k: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ROBUST_KINDS:
+            raise ParameterError(f"robust kernel must be one of {', '.join(ROBUST_KINDS)}, got {self.kind!r}")
+        if self.k is not None and not (np.isfinite(self.k) and self.k > 0):
+            raise ParameterError(f"robust threshold k must be a positive number (in σ), got {self.k}")
+
+    @property
+    def threshold(self) -> float:
+        """``k`` in σ units."""
+        return float(ROBUST_KINDS[self.kind] if self.k is None else self.k)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "k": self.threshold}
+
+    def wrap(self, gtsam, base):
+        """``noiseModel.Robust`` of this M-estimator around the Gaussian model ``base``."""
+        make = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+                "tukey": gtsam.noiseModel.mEstimator.Tukey}[self.kind]
+        return gtsam.noiseModel.Robust.Create(make.Create(self.threshold), base)
+
+
+def _measurement_noise(gtsam, covariance: Array, robust: RobustKernel | None):
+    base = _gaussian(gtsam, covariance)
+    return base if robust is None else robust.wrap(gtsam, base)
 
 
 def gtsam_module():
@@ -124,7 +172,7 @@ def _plane_vector(plane) -> Array:
     return np.asarray(plane.planeCoefficients(), dtype=float)
 
 
-def _planar_factors(gtsam, problem: PlanarProblem):
+def _planar_factors(gtsam, problem: PlanarProblem, robust: RobustKernel | None = None):
     """Per scan k, the list of factors whose newest pose is x_k (prior/odometry and plane factors)."""
     X, L = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.L
     by_scan: list[list] = [[] for _ in range(problem.n_poses)]
@@ -143,7 +191,8 @@ def _planar_factors(gtsam, problem: PlanarProblem):
         n = S.T @ z[:3]
         n = n / np.linalg.norm(n)
         R3 = plane_tangent_covariance(gtsam.Unit3(n).basis(), S4.T @ R @ S4)
-        by_scan[int(k)].append(gtsam.OrientedPlane3Factor(np.concatenate([n, [z[3]]]), _gaussian(gtsam, R3),
+        by_scan[int(k)].append(gtsam.OrientedPlane3Factor(np.concatenate([n, [z[3]]]),
+                                                          _measurement_noise(gtsam, R3, robust),
                                                           X(int(k)), L(int(lid))))
     return by_scan
 
@@ -152,8 +201,10 @@ def _state(T: Array) -> Array:
     return pose_to_state(np.asarray(T, dtype=float))
 
 
-def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: int = 100) -> SmoothingResult:
-    """Solve a :class:`PlanarProblem` with ``batch`` Levenberg-Marquardt or incremental ``isam2``."""
+def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: int = 100,
+                 robust: RobustKernel | None = None) -> SmoothingResult:
+    """Solve a :class:`PlanarProblem` with ``batch`` Levenberg-Marquardt or incremental ``isam2``
+    (``robust``: an M-estimator on the plane factors)."""
     gtsam = gtsam_module()
     if solver not in SOLVERS:
         raise ParameterError(f"unknown solver {solver!r}: choose {', '.join(SOLVERS)}")
@@ -161,7 +212,7 @@ def solve_planar(problem: PlanarProblem, solver: str = "batch", max_iterations: 
         raise ParameterError("the problem has no poses")
     X, L = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.L
     t0 = time.perf_counter()
-    by_scan = _planar_factors(gtsam, problem)
+    by_scan = _planar_factors(gtsam, problem, robust)
     n_factors = sum(len(f) for f in by_scan)
     landmark_ids = sorted({int(j) for j in problem.plane_landmark})
     full_graph = _graph(gtsam, by_scan)
@@ -252,7 +303,7 @@ def _compose2(a: Array, b: Array) -> Array:
     return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
 
 
-def _factors_2d(gtsam, problem: Planar2DProblem):
+def _factors_2d(gtsam, problem: Planar2DProblem, robust: RobustKernel | None = None):
     X, L = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.L
     names = sorted(set(problem.obs_landmark))
     index = {name: j for j, name in enumerate(names)}
@@ -264,7 +315,7 @@ def _factors_2d(gtsam, problem: Planar2DProblem):
         by_pose[k].append(gtsam.BetweenFactorPose2(X(k - 1), X(k), _pose2(gtsam, problem.increments[k - 1]),
                                                    _gaussian(gtsam, Ct[k - 1])))
     Rn = np.asarray(problem.obs_noise, dtype=float)
-    noise = _gaussian(gtsam, Rn[::-1, ::-1])  # BearingRange's error is [bearing, range]
+    noise = _measurement_noise(gtsam, Rn[::-1, ::-1], robust)  # BearingRange's error is [bearing, range]
     for k, name, z in zip(problem.obs_pose, problem.obs_landmark, problem.obs_z):
         by_pose[int(k)].append(gtsam.BearingRangeFactor2D(X(int(k)), L(index[name]), gtsam.Rot2(float(z[1])),
                                                           float(z[0]), noise))
@@ -276,14 +327,16 @@ def _point_from(x: Array, z: Array) -> Array:
     return np.array([x[0] + z[0] * np.cos(a), x[1] + z[0] * np.sin(a)])
 
 
-def solve_2d(problem: Planar2DProblem, solver: str = "batch", max_iterations: int = 100) -> SmoothingResult:
-    """Solve a :class:`Planar2DProblem` with ``batch`` Levenberg-Marquardt or incremental ``isam2``."""
+def solve_2d(problem: Planar2DProblem, solver: str = "batch", max_iterations: int = 100,
+             robust: RobustKernel | None = None) -> SmoothingResult:
+    """Solve a :class:`Planar2DProblem` with ``batch`` Levenberg-Marquardt or incremental ``isam2``
+    (``robust``: an M-estimator on the range-bearing factors)."""
     gtsam = gtsam_module()
     if solver not in SOLVERS:
         raise ParameterError(f"unknown solver {solver!r}: choose {', '.join(SOLVERS)}")
     X, L = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.L
     t0 = time.perf_counter()
-    by_pose, names, index = _factors_2d(gtsam, problem)
+    by_pose, names, index = _factors_2d(gtsam, problem, robust)
     n_factors = sum(len(f) for f in by_pose)
 
     def read(estimate) -> tuple[Array, dict]:
@@ -336,4 +389,5 @@ def solve_2d(problem: Planar2DProblem, solver: str = "batch", max_iterations: in
                            problem.n_poses, n_factors, online, steps)
 
 
-__all__ = ["SOLVERS", "SmoothingResult", "gtsam_module", "solve_2d", "solve_planar"]
+__all__ = ["ROBUST_KINDS", "SOLVERS", "RobustKernel", "SmoothingResult", "gtsam_module", "solve_2d",
+           "solve_planar"]

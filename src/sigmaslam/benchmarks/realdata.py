@@ -1,0 +1,179 @@
+"""Benchmark ``realdata``: the filters on UTIAS MRCLAM dataset 7 against a robust batch smoother.
+
+The acceptance of the real-data issue, measured in one command:
+
+1. **Calibration on robot 2 only** (:func:`~sigmaslam.eval.calibration.calibrate_with_truth`: the
+   held-command error density against the Vicon truth over 1 s windows, the range-bearing residuals
+   against the true landmarks, trimmed robust σ). Nothing is fitted on robots 1, 3, 4, 5.
+2. **Per robot 1, 3, 4, 5**, with that noise and the filter's Huber update
+   (``robust_loss = "huber"``): RSPKF and EKF with known ids, RSPKF with JCBB (no ids). Per run:
+   ATE (position RMSE at every truth time, no alignment), NEES time average (3 dof), the fraction
+   of updated time stamps whose NIS is inside its 95 % χ² bound, and whether the NIS divergence
+   check (:func:`~sigmaslam.eval.consistency.nis_consistency`) fired.
+3. **The robust batch smoother of the same log** with the same (a-priori, calibrated) noise: the
+   problem of :func:`~sigmaslam.reference.log2d.log_problem` (the filter's own motion steps and
+   observations, the log's ids), range-bearing factors with GTSAM's Huber M-estimator, k = 1.345 σ
+   (:class:`~sigmaslam.reference.smoother.RobustKernel`), Levenberg-Marquardt from the RSPKF's
+   estimate. Its ATE at the same truth times.
+
+Lines checked (the issue's): RSPKF ATE ≤ smoother ATE; JCBB ATE ≤ 1.15 × known-id ATE; NIS inside
+≥ 90 %; the divergence check silent.
+
+The data folder is ``$SIGMASLAM_SHARED/data/utias-mrclam-ds7`` when that variable is set, else
+``../shared/data/utias-mrclam-ds7`` beside the repository; without it the benchmark returns one
+line saying it was skipped. ``quick``: the first :data:`QUICK_SECONDS` of every log (calibration
+included), a smoke run of a few minutes; the full logs (≈ 115 000 time stamps per robot) take about
+a quarter of an hour of CPU.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..datasets.log2d import Log2D
+from ..datasets.mrclam import is_mrclam_folder, read_mrclam
+from ..errors import MissingExtraError
+from ..eval.calibration import Calibration, calibrate_with_truth
+from ..pipeline.calibrate2d import nis_inside, slice_log
+from ..pipeline.slam2d import Slam2DResult, Slam2DSettings, run_slam2d
+from ..pipeline.slam2d_metrics import evaluate_slam2d
+from ..reference import log_problem, pose2_errors, solve_2d
+from ..reference.smoother import RobustKernel, gtsam_module
+
+DATA_ENV = "SIGMASLAM_SHARED"
+DATASET = "utias-mrclam-ds7"
+CALIBRATION_ROBOT = 2
+TEST_ROBOTS = (1, 3, 4, 5)
+#: length of the logs in the quick run, seconds from each log's start
+QUICK_SECONDS = 300.0
+#: the issue's lines
+JCBB_FACTOR = 1.15
+NIS_INSIDE_GOAL = 0.90
+#: the smoother's M-estimator (the standard Huber constant)
+SMOOTHER_KERNEL = RobustKernel("huber", 1.345)
+#: the filter settings besides the noise (known ids / JCBB and the filter are set per run)
+BASE = Slam2DSettings(filter="rspkf", robust_loss="huber", control_unit="density", seed=0)
+
+
+def mrclam_folder() -> Path | None:
+    """The MRCLAM dataset 7 folder (``$SIGMASLAM_SHARED/data/…`` or ``../shared/data/…`` beside the
+    repository), or ``None`` when it is not there."""
+    env = os.environ.get(DATA_ENV)
+    root = Path(env) if env else Path(__file__).resolve().parents[4] / "shared"
+    folder = root / "data" / DATASET
+    return folder if is_mrclam_folder(folder) else None
+
+
+def _prefix(log: Log2D, seconds: float | None) -> Log2D:
+    if seconds is None:
+        return log
+    t0 = min(float(a[0]) for a in (log.odometry_t, log.observation_t, log.truth_t) if a.size)
+    return slice_log(log, t0 + seconds)
+
+
+def calibrate(folder: Path, seconds: float | None = None) -> tuple[Slam2DSettings, Calibration]:
+    """The noise of robot 2 against its truth, as the benchmark's settings (:data:`BASE` + noise)."""
+    log = _prefix(read_mrclam(folder, CALIBRATION_ROBOT), seconds)
+    cal = calibrate_with_truth(log)
+    return replace(BASE, control_noise=tuple(cal.control), observation_noise=tuple(cal.observation),
+                   control_unit=cal.control_unit), cal
+
+
+def _filter_row(log: Log2D, result: Slam2DResult) -> dict:
+    m = evaluate_slam2d(log, result)
+    return {"ate": float(m["ate_rmse"]), "nees": float(m["nees"]["time_average"]),
+            "nis_inside": nis_inside(result.consistency), "diverged": bool(result.consistency["diverged"]),
+            "seconds": result.runtime}
+
+
+def smoother_ate(log: Log2D, result: Slam2DResult, kernel: RobustKernel | None = SMOOTHER_KERNEL) -> dict:
+    """The (robust) batch smoother of ``log`` with ``result``'s noise and known ids, from its estimate."""
+    landmarks = dict(zip(result.landmark_ids, result.landmarks))
+    problem = log_problem(log, result.settings, result.times, result.poses, landmarks, "filter")
+    batch = solve_2d(problem, "batch", robust=kernel)
+    idx = np.searchsorted(result.times, log.truth_t) + 1  # pose index of each truth time
+    err = pose2_errors(batch.poses[idx], log.truth_pose)
+    return {"ate": float(err["position_error"]["rmse"]), "seconds": batch.seconds,
+            "iterations": batch.iterations}
+
+
+def run_robot(folder: Path, robot: int, settings: Slam2DSettings, seconds: float | None = None,
+              smoother: bool = True) -> dict:
+    """All runs of one robot: RSPKF / EKF with known ids, RSPKF with JCBB, the robust smoother."""
+    log = _prefix(read_mrclam(folder, robot), seconds)
+    row: dict = {"robot": robot, "n_steps": None}
+    rs = run_slam2d(log, replace(settings, filter="rspkf", association="known"))
+    row["n_steps"] = int(rs.times.size)
+    row["rspkf"] = _filter_row(log, rs)
+    row["ekf"] = _filter_row(log, run_slam2d(log, replace(settings, filter="ekf", association="known")))
+    jcbb = run_slam2d(log, replace(settings, filter="rspkf", association="jcbb"))
+    row["rspkf_jcbb"] = _filter_row(log, jcbb)
+    row["smoother"] = smoother_ate(log, rs) if smoother else None
+    return row
+
+
+def _verdict(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
+def markdown(rows: list[dict], settings: Slam2DSettings, title: str) -> str:
+    """The table and the check of each line of the acceptance."""
+    head = ["robot", "steps", "RSPKF ATE [m]", "smoother ATE [m]", "ratio RSPKF / smoother", "EKF ATE [m]",
+            "RSPKF-JCBB ATE [m]", "JCBB / known", "NIS inside (RSPKF / EKF / JCBB)", "NEES (RSPKF / EKF)",
+            "divergence fired (RSPKF / EKF / JCBB)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    checks = []
+    for r in rows:
+        rs, ek, jc, sm = r["rspkf"], r["ekf"], r["rspkf_jcbb"], r["smoother"]
+        ratio = rs["ate"] / sm["ate"] if sm else float("nan")
+        jk = jc["ate"] / rs["ate"]
+        pct = "/".join("–" if x["nis_inside"] is None else f"{100 * x['nis_inside']:.0f}%"
+                       for x in (rs, ek, jc))
+        fired = "/".join("yes" if x["diverged"] else "no" for x in (rs, ek, jc))
+        lines.append("| " + " | ".join([
+            str(r["robot"]), str(r["n_steps"]), f"{rs['ate']:.3f}", "–" if not sm else f"{sm['ate']:.3f}",
+            f"{ratio:.2f}", f"{ek['ate']:.3f}", f"{jc['ate']:.3f}", f"{jk:.2f}", pct,
+            f"{rs['nees']:.1f} / {ek['nees']:.1f}", fired]) + " |")
+        checks.append((r["robot"], ratio <= 1.0, jk <= JCBB_FACTOR,
+                       rs["nis_inside"] is not None and rs["nis_inside"] >= NIS_INSIDE_GOAL,
+                       not (rs["diverged"] or jc["diverged"])))
+    noise = (f"noise calibrated on robot {CALIBRATION_ROBOT}: control σ = "
+             + ", ".join(f"{v:.4g}" for v in settings.control_noise)
+             + f" ({settings.control_unit}), observation σ = "
+             + ", ".join(f"{v:.4g}" for v in settings.observation_noise)
+             + f"; filter update {settings.robust_loss or 'gaussian'}; smoother {SMOOTHER_KERNEL.kind} "
+             f"k = {SMOOTHER_KERNEL.threshold} σ")
+    text = f"{title}\n\n{noise}\n\n" + "\n".join(lines) + "\n\n"
+    text += ("| robot | RSPKF ATE ≤ smoother | JCBB ≤ 1.15 × known | NIS inside ≥ 90 % "
+             "| divergence silent |\n|---|---|---|---|---|\n")
+    for robot, *ok in checks:
+        text += f"| {robot} | " + " | ".join(_verdict(o) for o in ok) + " |\n"
+    return text
+
+
+def run(quick: bool = False) -> str:
+    """Run the benchmark (see the module docstring) and return its Markdown."""
+    folder = mrclam_folder()
+    if folder is None:
+        return (f"### realdata: skipped (no {DATASET} folder under ${DATA_ENV}/data or ../shared/data "
+                "beside the repository)\n")
+    try:
+        gtsam_module()
+        smoother = True
+    except MissingExtraError:
+        smoother = False
+    seconds = QUICK_SECONDS if quick else None
+    started = time.process_time()
+    settings, _ = calibrate(folder, seconds)
+    rows = [run_robot(folder, r, settings, seconds, smoother) for r in TEST_ROBOTS]
+    span = f"first {QUICK_SECONDS:.0f} s of each log (quick)" if quick else "full logs"
+    title = f"### realdata: UTIAS MRCLAM dataset 7, {span}"
+    text = markdown(rows, settings, title)
+    if not smoother:
+        text += "\n(GTSAM is not installed: no smoother column; pip install 'sigmaslam[gtsam]')\n"
+    return text + f"\nCPU time {time.process_time() - started:.0f} s.\n"
