@@ -21,15 +21,17 @@ Lines checked (the issue's): RSPKF ATE ≤ smoother ATE; JCBB ATE ≤ 1.15 × kn
 
 The data folder is ``$SIGMASLAM_SHARED/data/utias-mrclam-ds7`` when that variable is set, else
 ``../shared/data/utias-mrclam-ds7`` beside the repository; without it the benchmark returns one
-line saying it was skipped. ``quick``: the first :data:`QUICK_SECONDS` of every log (calibration
-included), a smoke run of a few minutes; the full logs (≈ 115 000 time stamps per robot) take about
-a quarter of an hour of CPU.
+line saying it was skipped. ``quick``: the first :data:`QUICK_SECONDS` of every test robot's log
+(the calibration always uses all of robot 2's), a smoke run of a few CPU minutes; the full logs
+(≈ 115 000 time stamps per robot) take about a quarter of an hour of CPU. The robots run in
+parallel processes (at most the machine's cores).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,7 +52,7 @@ DATASET = "utias-mrclam-ds7"
 CALIBRATION_ROBOT = 2
 TEST_ROBOTS = (1, 3, 4, 5)
 #: length of the logs in the quick run, seconds from each log's start
-QUICK_SECONDS = 300.0
+QUICK_SECONDS = 120.0
 #: the issue's lines
 JCBB_FACTOR = 1.15
 NIS_INSIDE_GOAL = 0.90
@@ -76,10 +78,14 @@ def _prefix(log: Log2D, seconds: float | None) -> Log2D:
     return slice_log(log, t0 + seconds)
 
 
-def calibrate(folder: Path, seconds: float | None = None) -> tuple[Slam2DSettings, Calibration]:
+#: the window of the held-command calibration (``sigmaslam calibrate --window``), seconds
+CALIBRATION_WINDOW = 1.0
+
+
+def calibrate(folder: Path, window: float = CALIBRATION_WINDOW) -> tuple[Slam2DSettings, Calibration]:
     """The noise of robot 2 against its truth, as the benchmark's settings (:data:`BASE` + noise)."""
-    log = _prefix(read_mrclam(folder, CALIBRATION_ROBOT), seconds)
-    cal = calibrate_with_truth(log)
+    log = read_mrclam(folder, CALIBRATION_ROBOT)
+    cal = calibrate_with_truth(log, window=window)
     return replace(BASE, control_noise=tuple(cal.control), observation_noise=tuple(cal.observation),
                    control_unit=cal.control_unit), cal
 
@@ -168,12 +174,18 @@ def run(quick: bool = False) -> str:
     except MissingExtraError:
         smoother = False
     seconds = QUICK_SECONDS if quick else None
-    started = time.process_time()
-    settings, _ = calibrate(folder, seconds)
-    rows = [run_robot(folder, r, settings, seconds, smoother) for r in TEST_ROBOTS]
+    started = time.perf_counter()
+    settings, _ = calibrate(folder)
+    workers = max(1, min(len(TEST_ROBOTS), os.cpu_count() or 1))
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(run_robot, folder, r, settings, seconds, smoother) for r in TEST_ROBOTS]
+        rows = [f.result() for f in futures]
     span = f"first {QUICK_SECONDS:.0f} s of each log (quick)" if quick else "full logs"
     title = f"### realdata: UTIAS MRCLAM dataset 7, {span}"
     text = markdown(rows, settings, title)
     if not smoother:
         text += "\n(GTSAM is not installed: no smoother column; pip install 'sigmaslam[gtsam]')\n"
-    return text + f"\nCPU time {time.process_time() - started:.0f} s.\n"
+    cpu = sum(r[k]["seconds"] for r in rows for k in ("rspkf", "ekf", "rspkf_jcbb"))
+    cpu += sum(r["smoother"]["seconds"] for r in rows if r["smoother"])
+    return text + (f"\nWall time {time.perf_counter() - started:.0f} s with {workers} worker processes; "
+                   f"filter and smoother time summed over the runs {cpu:.0f} s.\n")
