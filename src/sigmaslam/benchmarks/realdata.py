@@ -3,8 +3,9 @@
 The acceptance of the real-data issue, measured in one command:
 
 1. **Calibration on robot 2 only** (:func:`~sigmaslam.eval.calibration.calibrate_with_truth`: the
-   held-command error density against the Vicon truth over 1 s windows, the range-bearing residuals
-   against the true landmarks, trimmed robust σ). Nothing is fitted on robots 1, 3, 4, 5.
+   held-command error density against the Vicon truth over :data:`CALIBRATION_WINDOW` = 5 s
+   windows, the range-bearing residuals against the true landmarks, trimmed robust σ; the
+   configuration ``bench/realdata/mrclam7-r2-w5.toml``). Nothing is fitted on robots 1, 3, 4, 5.
 2. **Per robot 1, 3, 4, 5**, with that noise and the filter's Huber update
    (``robust_loss = "huber"``): RSPKF and EKF with known ids, RSPKF with JCBB (no ids). Per run:
    ATE (position RMSE at every truth time, no alignment), NEES time average (3 dof), the fraction
@@ -78,8 +79,11 @@ def _prefix(log: Log2D, seconds: float | None) -> Log2D:
     return slice_log(log, t0 + seconds)
 
 
-#: the window of the held-command calibration (``sigmaslam calibrate --window``), seconds
-CALIBRATION_WINDOW = 1.0
+#: the window of the held-command calibration (``sigmaslam calibrate --window``), seconds: robot 2's
+#: whiteness check shows the error density growing with the window up to about 5 s (it is not
+#: white), so the density at 5 s is the one of the drift the filter integrates between sightings;
+#: on robot 2 it also brings the NIS inside its band from 88.9 % (1 s) to 91.5 % (docs/benchmarks.md)
+CALIBRATION_WINDOW = 5.0
 
 
 def calibrate(folder: Path, window: float = CALIBRATION_WINDOW) -> tuple[Slam2DSettings, Calibration]:
