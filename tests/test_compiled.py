@@ -233,3 +233,12 @@ def test_environment_variable_switches_the_kernels_off():
     out = subprocess.run([sys.executable, "-c", code], env={"SIGMASLAM_JIT": "0", "PATH": ""},
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
+
+
+def test_innovation_sum_flags_a_non_finite_measurement_or_noise():
+    A = np.array([[1.0, 2.0], [0.0, 1.0]])
+    C = np.empty((2, 2))
+    assert compiled.innovation_sum(A, np.eye(2), np.array([0.5, -0.5]), C)
+    assert np.array_equal(C, C.T) and C[0, 1] == 1.0 and C[0, 0] == 2.0
+    assert not compiled.innovation_sum(A, np.eye(2), np.array([0.5, np.nan]), C)
+    assert not compiled.innovation_sum(A, np.array([[1.0, 0.0], [np.inf, 1.0]]), np.zeros(2), C)

@@ -47,7 +47,7 @@ def problem(n=5, seed=0):
 
 def test_the_update_uses_the_kernels_where_they_apply(monkeypatch):
     kernel = spy(monkeypatch, compiled, "kalman_update")
-    noise = spy(monkeypatch, compiled, "symmetric_sum")
+    noise = spy(monkeypatch, compiled, "innovation_sum")  # S = sym(P_zz + R), z and R checked
     reference = spy(monkeypatch, flt, "_kalman_reference")
     noise_reference = spy(monkeypatch, flt, "_noise_sum_reference")
     x, P = problem()
@@ -203,3 +203,59 @@ def test_roundoff_margin_kernel_equals_the_reference():
         tol = 8 * np.finfo(float).eps * (np.abs(Pyy).max() + margin)
         np.testing.assert_allclose(got, ref, rtol=0, atol=tol)
         np.testing.assert_array_equal(got, np.swapaxes(got, -1, -2))
+
+
+@pytest.mark.parametrize("bad", ["measurement noise R", "process noise"])
+def test_a_non_finite_noise_is_reported_by_the_kernel_and_raised_by_the_reference(bad, monkeypatch):
+    """The finiteness check of a noise covariance is fused into the compiled noise sum; where it
+    reports a NaN, the reference raises the input error, on both paths, before the state changes."""
+    from sigmaslam.errors import ParameterError
+
+    noise = np.diag([0.1, 0.01]) if bad == "measurement noise R" else 0.01 * np.eye(5)
+    noise[0, 1] = np.nan
+    for available in (True, False):
+        monkeypatch.setattr(compiled, "AVAILABLE", available)
+        reference = spy(monkeypatch, flt, "_noise_sum_reference")
+        x, P = problem()
+        x0, P0 = x.copy(), P.copy()
+        with pytest.raises(ParameterError, match=f"^{bad} contains NaN"):
+            if bad == "process noise":
+                predict(Cubature(), x, P, lambda X: X + 0.1 * np.sin(X), additive_noise=noise)
+            else:
+                update(Cubature(), x, P, h2, np.array([3.5, 0.6]), noise)
+        assert reference.calls == 1
+        assert np.array_equal(x, x0) and np.array_equal(P, P0)
+
+
+@pytest.mark.parametrize("batch", [(), (4,)])
+def test_a_leading_sub_state_is_predicted_as_a_gathered_one(batch):
+    """The vehicle block ``0 … n_s − 1`` of a state is read and written through slices, any other
+    sub-state through index arrays; both compute the same rule and the regression ``P_ry = P_rs G``,
+    so predicting the problem with its sub-state moved to the end gives the same state up to the
+    round-off of the rule's N-point sums and of the n_s-term products:
+    ≤ 4·(N + n_s)·ε·(‖P‖ + ‖P⁺‖)·max(1, ‖G‖) per entry (max norms)."""
+    rng = np.random.default_rng(11)
+    n, ns = 7, 3
+    A = rng.standard_normal((*batch, n, n))
+    P = A @ np.swapaxes(A, -1, -2) + np.eye(n)
+    x = rng.standard_normal((*batch, n))
+    u, Q = np.array([1.0, 0.2]), np.diag([0.04, 0.01])
+
+    def f(X, U):
+        c, s = np.cos(X[..., 2]), np.sin(X[..., 2])
+        return X + 0.1 * np.stack([U[..., 0] * c, U[..., 0] * s, U[..., 1] * c], axis=-1)
+
+    order = np.r_[ns:n, 0:ns]  # the sub-state moved to the end of the state
+    back = np.argsort(order)
+    xa, Pa = x.copy(), P.copy()
+    predict(Cubature(), xa, Pa, f, u=u, Q=Q, indices=np.arange(ns))
+    xb, Pb = x[..., order].copy(), P[..., order[:, None], order[None, :]].copy()
+    predict(Cubature(), xb, Pb, f, u=u, Q=Q, indices=np.arange(n - ns, n))
+    xb, Pb = xb[..., back], Pb[..., back[:, None], back[None, :]]
+    G = np.linalg.pinv(P[..., ns:, :ns]) @ Pa[..., ns:, :ns]  # P_ry = P_rs G
+    N = 2 * (ns + u.size)  # cubature points of [x_s, u]
+    scale = (np.abs(P).max() + np.abs(Pa).max()) * max(1.0, np.abs(G).max())
+    bound = 4 * (N + ns) * EPS * scale
+    np.testing.assert_allclose(xa, xb, rtol=0, atol=4 * N * EPS * np.abs(xa).max())
+    np.testing.assert_allclose(Pa, Pb, rtol=0, atol=bound)
+    assert np.array_equal(Pa[..., ns:, ns:], P[..., ns:, ns:])  # the rest is never written

@@ -15,6 +15,7 @@ call each:
   :func:`stochastic_points` and :func:`draw_estimates` — the stacked point set of ``N`` draws and
   the per-draw estimates with the error estimate (steps 3-6);
 * :func:`symmetric_sum` — ``sym(P_y + noise)`` with a finiteness check of the noise;
+  :func:`innovation_sum` — the same for ``S = P_zz + R`` with the check of the measurement too;
 * :func:`regression_guard` — the regression gain and the PSD guard of the conditional covariance;
 * :func:`kalman_update` — the Cholesky-based gain and ``x⁺ = x⁻ + K ν``, ``P⁺ = P⁻ − K S Kᵀ``
   (eqs 11-13), in place;
@@ -200,6 +201,16 @@ def symmetric_sum(A, B, C):  # pragma: no cover - compiled
             c = 0.5 * (A[i, j] + A[j, i] + B[i, j] + B[j, i])
             C[i, j] = c
             C[j, i] = c
+    return finite
+
+
+@_jit()
+def innovation_sum(A, B, z, C):  # pragma: no cover - compiled
+    """:func:`symmetric_sum` ``C = sym(A + B)`` of a predicted-measurement covariance and its noise;
+    returns whether ``B`` and the measurement ``z`` are finite (the update's input check, fused)."""
+    finite = symmetric_sum(A, B, C)
+    for v in z:
+        finite = finite and np.isfinite(v)
     return finite
 
 

@@ -46,6 +46,8 @@ JOSEPH_CONDITION = 1e8
 DEFINITENESS_RTOL = 1e-12
 DEFINITENESS_CHECK_MAX = 64
 _NO_INDICES = np.zeros(0, dtype=np.intp)
+#: index arrays up to this size are validated with Python's builtins (see :func:`_indices`)
+_FEW_INDICES = 32
 _F64 = np.dtype(np.float64)
 LOG_2PI = float(np.log(2.0 * np.pi))
 #: relative round-off a stored prior carries per component pair, in units of ε·n_s (see
@@ -171,9 +173,27 @@ def _indices(indices, n: int) -> NDArray[np.intp] | None:
     if indices is None:
         return None
     s = np.asarray(indices, dtype=np.intp).ravel()
-    if s.size == 0 or s.min() < 0 or s.max() >= n or np.unique(s).size != s.size:
+    if s.size <= _FEW_INDICES:  # Python's min, max and set are quicker on a few numbers
+        v = s.tolist()
+        valid = bool(v) and min(v) >= 0 and max(v) < n and len(set(v)) == len(v)
+    else:
+        valid = s.min() >= 0 and s.max() < n and np.unique(s).size == s.size
+    if not valid:
         raise ParameterError(f"sub-state indices must be distinct and within [0, {n})")
     return None if s.size == n and np.array_equal(s, np.arange(n)) else s
+
+
+def _blocks(n: int, s: NDArray[np.intp]) -> tuple:
+    """How to index the sub-state ``s`` and the rest ``r``: ``(s₁, s_i, s_j, r_i, r_j)`` such that
+    ``x[..., s₁]`` is ``x_s``, ``P[..., s_i, s_j]`` is ``P_ss`` and ``P[..., r_i, s_j]`` is ``P_rs``.
+    Slices when ``s`` is the leading block ``0 … n_s − 1`` (the vehicle of a SLAM state: views, no
+    gathering), else broadcasting index arrays."""
+    ns = s.size
+    if s[0] == 0 and s[-1] == ns - 1 and s.tolist() == list(range(ns)):
+        head, rest = slice(0, ns), slice(ns, n)
+        return head, head, head, rest, rest
+    r = _complement(n, s)
+    return s, s[:, None], s[None, :], r[:, None], r[None, :]
 
 
 def _regress_and_guard(
@@ -298,19 +318,28 @@ def _loses_definiteness(Pss: Array, W: Array, s: NDArray[np.intp] | None) -> boo
     return not is_psd(symmetrize(Pss) - Ws @ np.swapaxes(Ws, -1, -2), rtol=DEFINITENESS_RTOL)
 
 
-def _noise_sum_reference(C: Array, noise: Array) -> Array:
-    """``sym(C + noise)`` for a rule's covariance ``C (…, k, k)`` and a validated noise covariance
-    (:func:`_broadcast_cov`), the numpy reference of :func:`_noise_sum_kernel`."""
+def _noise_sum_reference(C: Array, noise: Array, name: str, z: Array | None = None) -> Array:
+    """``sym(C + noise)`` for a rule's covariance ``C (…, k, k)`` and a noise covariance of the
+    shape :func:`_broadcast_cov` checked, after the input check: ``ParameterError("<name> contains
+    NaN or Inf")`` unless the noise (and the measurement ``z``, when given: ``"measurement …"``
+    first) is finite. The numpy reference of :func:`_noise_sum_kernel`."""
+    if z is None:
+        _require_finite(noise, name)
+    else:
+        _require_finite(z, "measurement", noise, name)
     return symmetrize(C + noise)
 
 
-def _noise_sum_kernel(C: Array, noise: Array) -> Array | None:
-    """:func:`compiled.symmetric_sum` for a single ``(k, k)`` problem, ``k ≤ MAX_DIMENSION``."""
+def _noise_sum_kernel(C: Array, noise: Array, name: str, z: Array | None = None) -> Array | None:
+    """:func:`compiled.symmetric_sum` (:func:`compiled.innovation_sum` with ``z``) for a single
+    ``(k, k)`` problem, ``k ≤ MAX_DIMENSION``: the sum and the finiteness check in one call.
+    ``None`` when it does not apply or an input is not finite (the reference raises the error)."""
     k = C.shape[-1]
     if C.ndim != 2 or noise.shape != (k, k) or k > compiled.MAX_DIMENSION:
         return None
     out = np.empty((k, k))
-    return out if compiled.symmetric_sum(C, noise, out) else None
+    finite = compiled.symmetric_sum(C, noise, out) if z is None else compiled.innovation_sum(C, noise, z, out)
+    return out if finite else None
 
 
 def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str, check: bool = True) -> Array:
@@ -363,7 +392,11 @@ def predict(
     """
     _, n = _as_state(x, P)
     s = _indices(indices, n)
-    xs, Pss = (x, P) if s is None else _sub(x, P, s)
+    if s is None:
+        xs, Pss = x, P
+    else:
+        s1, si, sj, ri, rj = _blocks(n, s)
+        xs, Pss = x[..., s1].copy(), P[..., si, sj].copy()
     ns = xs.shape[-1]
     lead = x.shape[:-1]
     if u is not None:
@@ -385,7 +418,8 @@ def predict(
     Psy = Pay[..., :ns, :]
     if additive_noise is not None:
         Pyy = compiled.choose(_noise_sum_kernel, _noise_sum_reference, Pyy,
-                              _broadcast_cov(additive_noise, ns, lead, "process noise"))
+                              _broadcast_cov(additive_noise, ns, lead, "process noise", check=False),
+                              "process noise")
     if normalize is not None:
         y = normalize(y)
 
@@ -396,12 +430,11 @@ def predict(
         P[...] = Pyy
         return res
     Pyy = _roundoff_margin(Pss, gain, Pyy)
-    r = _complement(n, s)
-    Pry = P[..., r[:, None], s[None, :]] @ gain
-    x[..., s] = y
-    P[..., s[:, None], s[None, :]] = Pyy
-    P[..., r[:, None], s[None, :]] = Pry
-    P[..., s[:, None], r[None, :]] = np.swapaxes(Pry, -1, -2)
+    Pry = P[..., ri, sj] @ gain
+    x[..., s1] = y
+    P[..., si, sj] = Pyy
+    P[..., ri, sj] = Pry
+    P[..., si, rj] = np.swapaxes(Pry, -1, -2)
     return res
 
 
@@ -462,14 +495,13 @@ def update(
     res = rule.transform(h, xs, Pss, residual=residual)
     zhat, Pzz, Psz = res.mean, res.cov, res.cross
     k = zhat.shape[-1]
-    # Input checks, once, for both paths.
+    # Input checks, once, for both paths: shapes here, finiteness of z and R with S = sym(P_zz + R)
     z = _measurement(z, lead, k)
     R = _broadcast_cov(R, k, lead, "measurement noise R", check=False)
-    _require_finite(z, "measurement", R, "measurement noise R")
+    S = compiled.choose(_noise_sum_kernel, _noise_sum_reference, Pzz, R, "measurement noise R", z)
     sizes = _block_sizes(blocks, k) if robust is not None else None
 
     # gain = P_ss⁻¹ P_sz = H_sᵀ of the statistical linearization
-    S = compiled.choose(_noise_sum_kernel, _noise_sum_reference, Pzz, R)
     gain, S = _regress_and_guard(rule, xs.shape[-1], Pss, Psz, S, s is not None, "update", health)
     if s is None:
         Pxz = Psz

@@ -24,6 +24,8 @@ from ..errors import ParameterError
 from ..linalg import sqrt_psd
 
 Array = NDArray[np.float64]
+#: the float64 dtype (compared by identity: quicker than ``dtype != np.float64``)
+_F64 = np.dtype(np.float64)
 #: ``residual(a, b) -> a − b`` with angles wrapped; broadcasts over leading axes.
 Residual = Callable[[Array, Array], Array]
 #: ``mean(Y, w) -> ȳ`` for points ``Y (..., N, k)`` and weights ``w (..., N)`` summing to one.
@@ -89,9 +91,9 @@ class MomentRule(Protocol):
 
 def check_shapes(m: Array, P: Array) -> tuple[Array, Array, bool]:
     """Validate the shapes of ``(m, P)``; return float arrays and whether batched."""
-    if type(m) is not np.ndarray or m.dtype != np.float64:
+    if type(m) is not np.ndarray or m.dtype is not _F64:
         m = np.asarray(m, dtype=float)
-    if type(P) is not np.ndarray or P.dtype != np.float64:
+    if type(P) is not np.ndarray or P.dtype is not _F64:
         P = np.asarray(P, dtype=float)
     if m.ndim not in (1, 2) or P.shape != (*m.shape, m.shape[-1]):
         raise ParameterError(f"mean of shape {m.shape} and covariance of shape {P.shape} do not match")
@@ -113,7 +115,7 @@ def evaluate(f: Function, X: Array) -> Array:
         Y = f(X)
     else:
         Y = f(X.reshape(-1, X.shape[-1]))
-    if type(Y) is not np.ndarray or Y.dtype != np.float64:
+    if type(Y) is not np.ndarray or Y.dtype is not _F64:
         Y = np.asarray(Y, dtype=float)
     if Y.ndim == 1:
         Y = Y[:, None]

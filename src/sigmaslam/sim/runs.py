@@ -81,6 +81,7 @@ def _drive(step: SlamStep, state: SlamState, task: ChunkTask, runs: list[int], o
     if not batched:
         controls = controls[0]
     N = path.n_steps
+    Q, R = cfg.Q, cfg.R  # built once: the properties make a new matrix per call
     est = np.empty((*state.x.shape[:-1], N + 1, 3))
     Pvv = np.empty((*state.x.shape[:-1], N + 1, 3, 3))
     est[..., 0, :], Pvv[..., 0, :, :] = state.x[..., :3], state.P[..., :3, :3]
@@ -91,9 +92,9 @@ def _drive(step: SlamStep, state: SlamState, task: ChunkTask, runs: list[int], o
         meas = None
         if s is not None:
             true_ids, z = measurements(path, noise, cfg, s)  # range-bearing, eq 28, same ids in every run
-            meas = Measurements(z if batched else z[0], cfg.R,
+            meas = Measurements(z if batched else z[0], R,
                                 keys=[int(i) for i in true_ids] if keyed else None)
-        outcome = step(state, [Control(controls[..., k - 1, :], cfg.Q)], meas)  # eq 27, eqs 24-26
+        outcome = step(state, [Control(controls[..., k - 1, :], Q)], meas)  # eq 27, eqs 24-26
         if meas is not None and on_outcome is not None:
             on_outcome(true_ids, outcome)
         est[..., k, :] = state.x[..., :3]
