@@ -29,7 +29,9 @@ the reference: both give the same result to round-off (tested).
 **One dispatch.** A caller writes each step twice — a numpy reference function and a kernel
 function that returns ``None`` when the kernel does not apply (shape, dtype, batch) or reports
 failure — and calls :func:`choose`, the only place that reads :data:`AVAILABLE`. Inputs are
-checked before :func:`choose`, so both functions see the same, validated arguments.
+checked before the step that uses them, so both functions see the same, validated arguments; the
+finiteness of a noise covariance is checked by the noise sum itself (:func:`symmetric_sum`,
+:func:`innovation_sum` report it, the numpy reference raises).
 
 numba is the ``fast`` extra (``pip install 'sigmaslam[fast]'``). Without it, or with the
 environment variable ``SIGMASLAM_JIT=0``, :data:`AVAILABLE` is false and every caller uses numpy.

@@ -466,8 +466,9 @@ def update(
     the Joseph covariance is at least the standard one (it uses ``H P Hᵀ ≤ P_zz``): a conservative
     fallback.
 
-    The inputs are checked once (state shapes, indices, finite ``z`` and ``R``); the gain and
-    covariance step then runs as one dispatch, the compiled :func:`_kalman_kernel` where it applies
+    The inputs are checked once (state shapes, indices; finite ``z`` and ``R`` with the noise sum
+    ``S = sym(P_zz + R)``, in the same compiled pass); the gain and covariance step then runs as one
+    dispatch, the compiled :func:`_kalman_kernel` where it applies
     and the numpy :func:`_kalman_reference` otherwise (see docs/filters.md).
 
     Args:
@@ -508,7 +509,7 @@ def update(
     else:
         Pxz = P[..., :, s] @ gain
         Pxz[..., s, :] = Psz
-    nu = residual(z, zhat) if residual is not None else z - zhat
+    nu = z - zhat if residual is None else np.asarray(residual(z, zhat), dtype=float)
     if robust is None:
         S, nis, log_det = compiled.choose(_kalman_kernel, _kalman_reference, x, P, Pxz, S, nu, R, gain,
                                           Pss, Psz, s, joseph, health)
@@ -670,8 +671,6 @@ def _kalman_kernel(
         return None
     auto = joseph == "auto"
     check = auto and Pss.shape[-1] <= DEFINITENESS_CHECK_MAX
-    if type(nu) is not np.ndarray or nu.dtype is not _F64:  # a residual function's output
-        nu = np.asarray(nu, dtype=float)
     status, nis, log_det = compiled.kalman_update(  # any memory layout
         x, P, Pxz, S, nu,
         JOSEPH_CONDITION if auto else np.inf, s if check and s is not None else _NO_INDICES,
