@@ -347,6 +347,8 @@ def _broadcast_cov(C: Array, k: int, lead: tuple[int, ...], name: str, check: bo
     caller checks that itself with ``check=False``) and broadcast to ``(*lead, k, k)``."""
     if type(C) is not np.ndarray or C.dtype is not _F64:
         C = np.asarray(C, dtype=float)
+    if not (lead or check) and C.shape == (k, k):  # a single problem's noise, checked by the caller
+        return C
     if C.shape[-2:] != (k, k):
         raise ParameterError(f"{name} must be {k}×{k}, got shape {C.shape}")
     if check:
