@@ -55,7 +55,10 @@ def unpack(rev: str) -> Path:
 
 def _step(package: str, rule_name: str, n: int):
     flt = importlib.import_module(f"{package}.filter")
-    rule = importlib.import_module(f"{package}.gaussian").make_rule(rule_name, rng=np.random.default_rng(0))
+    gaussian = importlib.import_module(f"{package}.gaussian")
+    if not (flt.compiled.__name__.startswith(package) and gaussian.base.__name__.startswith(package)):
+        raise SystemExit(f"{package}: the filter imports another tree's modules (absolute imports)")
+    rule = gaussian.make_rule(rule_name, rng=np.random.default_rng(0))
     m0, P0 = _problem(n)
     Q, R = 0.01 * np.eye(n), np.diag([0.1, 0.01, 0.1, 0.1])
     z = observation(m0) + 0.01
