@@ -15,6 +15,7 @@ call each:
   :func:`stochastic_points` and :func:`draw_estimates` — the stacked point set of ``N`` draws and
   the per-draw estimates with the error estimate (steps 3-6);
 * :func:`symmetric_sum` — ``sym(P_y + noise)`` with a finiteness check of the noise;
+  :func:`innovation_sum` — the same for ``S = P_zz + R`` with the check of the measurement too;
 * :func:`regression_guard` — the regression gain and the PSD guard of the conditional covariance;
 * :func:`kalman_update` — the Cholesky-based gain and ``x⁺ = x⁻ + K ν``, ``P⁺ = P⁻ − K S Kᵀ``
   (eqs 11-13), in place;
@@ -28,7 +29,9 @@ the reference: both give the same result to round-off (tested).
 **One dispatch.** A caller writes each step twice — a numpy reference function and a kernel
 function that returns ``None`` when the kernel does not apply (shape, dtype, batch) or reports
 failure — and calls :func:`choose`, the only place that reads :data:`AVAILABLE`. Inputs are
-checked before :func:`choose`, so both functions see the same, validated arguments.
+checked before the step that uses them, so both functions see the same, validated arguments; the
+finiteness of a noise covariance is checked by the noise sum itself (:func:`symmetric_sum`,
+:func:`innovation_sum` report it, the numpy reference raises).
 
 numba is the ``fast`` extra (``pip install 'sigmaslam[fast]'``). Without it, or with the
 environment variable ``SIGMASLAM_JIT=0``, :data:`AVAILABLE` is false and every caller uses numpy.
@@ -200,6 +203,16 @@ def symmetric_sum(A, B, C):  # pragma: no cover - compiled
             c = 0.5 * (A[i, j] + A[j, i] + B[i, j] + B[j, i])
             C[i, j] = c
             C[j, i] = c
+    return finite
+
+
+@_jit()
+def innovation_sum(A, B, z, C):  # pragma: no cover - compiled
+    """:func:`symmetric_sum` ``C = sym(A + B)`` of a predicted-measurement covariance and its noise;
+    returns whether ``B`` and the measurement ``z`` are finite (the update's input check, fused)."""
+    finite = symmetric_sum(A, B, C)
+    for v in z:
+        finite = finite and np.isfinite(v)
     return finite
 
 
