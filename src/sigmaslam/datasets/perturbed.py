@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from ..errors import ParameterError
 from ..geometry import integrate_increments, odometry_increments
 from .odometry_errors import OdometryErrorModel
-from .scan import Scan
+from .odometry_sources import WithOdometry
 
 Array = NDArray[np.float64]
 
@@ -35,7 +35,7 @@ def perturbed_odometry(truth: Array, model: OdometryErrorModel, rng: np.random.G
     return integrate_increments(truth[0], model.corrupt(odometry_increments(truth), rng))
 
 
-class PerturbedOdometry:
+class PerturbedOdometry(WithOdometry):
     """``dataset`` with its reference poses as ground truth and a synthesized odometry.
 
     The reference poses are the dataset's ground truth if it has one, else its odometry poses (a
@@ -44,36 +44,15 @@ class PerturbedOdometry:
     """
 
     def __init__(self, dataset, seed: int, model: OdometryErrorModel | None = None):
-        self.dataset = dataset
         self.seed = int(seed)
         self.model = model or OdometryErrorModel()
         truth = getattr(dataset, "ground_truth", None)
         reference = truth if truth is not None else dataset.odometry_poses
         self._truth = np.asarray(reference, dtype=float)
-        self._odometry = perturbed_odometry(self._truth, self.model, np.random.default_rng(self.seed))
+        odometry = perturbed_odometry(self._truth, self.model, np.random.default_rng(self.seed))
+        super().__init__(dataset, odometry, f"perturbed, seed {self.seed}")
         self.name = f"{getattr(dataset, 'name', 'dataset')} (odometry perturbed, seed {self.seed})"
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def __getitem__(self, i: int) -> Scan:
-        scan = self.dataset[i]
-        scan.odometry_pose = self._odometry[i % len(self)].copy()
-        return scan
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self[i]
-
-    @property
-    def odometry_poses(self) -> Array:
-        return self._odometry.copy()
 
     @property
     def ground_truth(self) -> Array:
         return self._truth.copy()
-
-    def __getattr__(self, name: str):  # numbers, root, timestamps, ... of the wrapped dataset
-        if name == "dataset":
-            raise AttributeError(name)
-        return getattr(self.dataset, name)
