@@ -35,7 +35,7 @@ def _decoders(monkeypatch):
     """The Python token loop, and the compiled one when numba is installed."""
     yield "python"
     monkeypatch.setattr(compiled, "AVAILABLE", False)
-    if compiled.numba is not None:
+    if compiled.INSTALLED:
         monkeypatch.setattr(compiled, "AVAILABLE", True)
         yield "numba"
 

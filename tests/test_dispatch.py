@@ -259,3 +259,58 @@ def test_a_leading_sub_state_is_predicted_as_a_gathered_one(batch):
     np.testing.assert_allclose(xa, xb, rtol=0, atol=4 * N * EPS * np.abs(xa).max())
     np.testing.assert_allclose(Pa, Pb, rtol=0, atol=bound)
     assert np.array_equal(Pa[..., ns:, ns:], P[..., ns:, ns:])  # the rest is never written
+
+
+def test_a_single_arithmetic_bound_reduction_or_point_set_goes_to_numpy(monkeypatch):
+    """Above ``MAX_WORK`` multiply-adds a single problem's points and moments are numpy's (the
+    kernel is no faster there); at or below it, and for a batch, the kernels are used."""
+    rng = np.random.default_rng(3)
+    kernel_points = spy(monkeypatch, compiled, "sigma_points")
+    kernel_moments = spy(monkeypatch, compiled, "moments")
+    n = k = 30
+    m, P = rng.standard_normal(n), spd(rng, n)
+    small = rng.standard_normal((2 * n + 1, n))                          # N n² = 54900
+    large = rng.standard_normal((compiled.MAX_WORK // (n * n) + 1, n))   # N n² > MAX_WORK
+    for xi in (small, large):
+        _, _, X, dX = base.points_of(m, P, xi)
+        Y = X**2
+        w = np.full(len(xi), 1.0 / len(xi))
+        y, Py, Pxy = base.reduce_moments(dX, Y, w, w, None, None)
+        with compiled.disabled():
+            ref = base.reduce_moments(dX, Y, w, w, None, None)
+        scale = np.sum(np.abs(w)[:, None] * Y**2)
+        np.testing.assert_allclose(Py, ref[1], rtol=0, atol=2 * len(xi) * EPS * scale)
+    assert kernel_points.calls == 1 and kernel_moments.calls == 1  # the small set only
+    assert len(large) * (n + k) * k > compiled.MAX_WORK >= len(small) * (n + k) * k
+    assert len(large) * n * n > compiled.MAX_WORK >= len(small) * n * n
+
+
+def test_numba_is_imported_on_the_first_kernel_call_only_and_a_planar_run_never_imports_it(tmp_path):
+    """Importing the filter and running planar SLAM (which uses numpy: ``PlanarSlam.use_kernels``)
+    does not import numba, and its run.json says so; the first kernel call then imports it."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = Path(__file__).resolve().parent
+    code = f"""
+import json, sys
+sys.path.insert(0, {str(tests)!r})
+import numpy as np
+from pipeline_world import sequence
+from sigmaslam import compiled
+from sigmaslam.pipeline import run_planar_slam, write_run
+seq, truth = sequence(8)
+result = run_planar_slam(seq, "rspkf", ground_truth=truth)
+write_run(result, {str(tmp_path / "run")!r}, figures=False)
+before = "numba" in sys.modules
+compiled.all_finite(np.ones(3))
+print(json.dumps([before, "numba" in sys.modules, compiled.describe()]))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    before, after, described = json.loads(out.strip().splitlines()[-1])
+    assert not before and after
+    assert described.startswith("compiled kernels (numba ")
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert info["software"]["numerics"] == "numpy only (compiled kernels available, not used)"

@@ -36,30 +36,45 @@ finiteness of a noise covariance is checked by the noise sum itself (:func:`symm
 numba is the ``fast`` extra (``pip install 'sigmaslam[fast]'``). Without it, or with the
 environment variable ``SIGMASLAM_JIT=0``, :data:`AVAILABLE` is false and every caller uses numpy.
 Compiled code is cached on disk (numba's ``cache=True``), so only the first run compiles.
+
+**Loaded on first use.** Importing this module does not import numba: :data:`AVAILABLE` only
+says that numba is installed and not switched off. Each kernel is a :class:`_LazyKernel` until
+the first call of any kernel, which imports numba (~0.3 s of CPU) and compiles or loads from the
+cache (~0.45 s for the set the filter uses) — :func:`load`. A process that never calls a kernel
+(a planar run, which runs the filter on numpy: ``docs/filters.md``, "When the kernels pay") never
+imports numba.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
-try:
-    if os.environ.get("SIGMASLAM_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
-        raise ImportError("disabled by SIGMASLAM_JIT")
-    import numba
-except ImportError:  # the numpy implementations serve
-    numba = None
-
 T = TypeVar("T")
 
+
+def _switched_off() -> bool:
+    return os.environ.get("SIGMASLAM_JIT", "1").strip().lower() in ("0", "false", "no", "off")
+
+
+#: whether numba is installed and not switched off by ``SIGMASLAM_JIT=0`` (numba not yet imported)
+INSTALLED = not _switched_off() and importlib.util.find_spec("numba") is not None
 #: whether the compiled kernels are in use (read at call time, so tests can switch it off)
-AVAILABLE = numba is not None
+AVAILABLE = INSTALLED
+#: the numba module once :func:`load` has imported it, else ``None``
+numba: Any = None
 #: largest state dimension for the fused kernels; above it numpy's BLAS calls are as fast
 MAX_DIMENSION = 64
+#: largest work (multiply-adds, ``N·n²`` for the points, ``N·(n + k)·k`` for the reduction) of a
+#: single problem for the points and moment kernels: below it a step is bound by numpy's per-call
+#: dispatch, which the fused kernel saves; above it both are bound by the arithmetic and the kernel
+#: is no faster (measured, ``docs/filters.md``, "When the kernels pay"), so numpy's BLAS serves
+MAX_WORK = 2**19
 #: largest n for which Gram-Schmidt beats LAPACK's QR for Haar matrices (measured, see benchmarks)
 MAX_HAAR_DIMENSION = 40
 
@@ -72,12 +87,69 @@ UPDATE_OK, UPDATE_NOT_PD, UPDATE_ILL_CONDITIONED, UPDATE_NOT_FINITE = 0, 1, 2, 3
 #: numba fastmath flags that allow vectorizing sums (round-off order only; NaN/Inf semantics kept)
 _REASSOCIATE = {"reassoc", "contract"}
 
+#: every kernel: name → (Python function, numba options)
+_SOURCES: dict[str, tuple[Callable, dict]] = {}
+#: name → the compiled dispatcher (or the Python function when numba failed to import), after load
+_COMPILED: dict[str, Callable] = {}
+
+
+class _LazyKernel:
+    """Stands for the kernel ``name`` until :func:`load`; calling it loads the kernels first."""
+
+    def __init__(self, fn: Callable) -> None:
+        self.__name__, self.__doc__, self.__wrapped__ = fn.__name__, fn.__doc__, fn
+
+    def __call__(self, *args):
+        if not _COMPILED:
+            load()
+        return _COMPILED[self.__name__](*args)
+
+    def __repr__(self) -> str:
+        return f"<kernel {self.__name__} (not loaded)>"
+
 
 def _jit(**options):
     def wrap(fn):
-        return numba.njit(cache=True, nogil=True, **options)(fn) if numba is not None else fn
+        _SOURCES[fn.__name__] = (fn, options)
+        return _LazyKernel(fn)
 
     return wrap
+
+
+def load() -> bool:
+    """Import numba and put the compiled kernels in place of the lazy ones (once); whether numba
+    is in use. Each dispatcher compiles, or loads from numba's cache, on its first call; the
+    kernels calling each other resolve their callees here, at their own compilation. A module
+    attribute that is no longer a :class:`_LazyKernel` (a test's spy) is left as it is. When
+    numba fails to import, the kernels are the plain Python functions (the same results, slowly)
+    and :data:`AVAILABLE` turns false, so the callers use numpy from then on."""
+    global numba, AVAILABLE
+    if _COMPILED:
+        return numba is not None
+    try:
+        import numba as nb  # lazy: ~0.3 s of CPU, only for a process that calls a kernel
+    except ImportError:
+        nb = None
+    space = globals()
+    for name, (fn, options) in _SOURCES.items():
+        if nb is not None:
+            _COMPILED[name] = nb.njit(cache=True, nogil=True, **options)(fn)
+        else:
+            _COMPILED[name] = fn
+        if isinstance(space.get(name), _LazyKernel):
+            space[name] = _COMPILED[name]
+    numba = nb
+    if nb is None:
+        AVAILABLE = False
+    return nb is not None
+
+
+def jit(fn: Callable) -> Callable | None:
+    """``fn`` compiled by numba (cached on disk) when the kernels are in use, else ``None``; for
+    kernels outside this module (the LZF decoder of :mod:`sigmaslam.datasets.lzf`)."""
+    if not (AVAILABLE and load()):
+        return None
+    return numba.njit(cache=True, nogil=True)(fn)
 
 
 @_jit()
@@ -583,10 +655,17 @@ def disabled() -> Iterator[None]:
 
 
 def describe() -> str:
-    """``"numba X.Y"`` when the kernels are in use, else why not."""
-    if AVAILABLE:
+    """The numerical backend of this process: ``"compiled kernels (numba X.Y)"`` once a kernel has
+    been loaded and they are in use, else numpy only and why (numba is not imported for this)."""
+    if AVAILABLE and numba is not None:
         return f"compiled kernels (numba {numba.__version__})"
-    return "numpy only (numba not installed)" if numba is None else "numpy only (kernels switched off)"
+    if AVAILABLE:
+        return "numpy only (compiled kernels available, not used)"
+    if not INSTALLED:
+        return "numpy only (kernels switched off)" if _switched_off() else "numpy only (numba not installed)"
+    if _COMPILED and numba is None:
+        return "numpy only (numba failed to import)"
+    return "numpy only (kernels switched off)"
 
 
 @_jit()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -17,8 +18,12 @@ if TYPE_CHECKING:
 FILTER_CHOICES = ["rspkf", "ukf", "ckf", "ekf"]
 
 
-def _progress_bar():
-    """A rich progress bar and a ``progress(stage, done, total)`` callback driving it."""
+def _progress_bar(shown: bool = True):
+    """A rich progress bar and a ``progress(stage, done, total)`` callback driving it; with
+    ``shown`` false (the output is not a terminal) a null context and a callback that does nothing,
+    without importing rich."""
+    if not shown:
+        return contextlib.nullcontext(), lambda stage, done, total: None
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     bar = Progress(TextColumn("{task.description:>8}"), BarColumn(), MofNCompleteColumn(),
@@ -202,7 +207,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     max_scans, workers, figures = config.data.max_scans, config.execution.workers, config.outputs.figures
     extractor = config.extractor()
     toml = dump_text(config, "run")
-    bar, progress = _progress_bar()
+    bar, progress = _progress_bar(sys.stdout.isatty())
     description = str(dataset)
     outputs, align = config.outputs, config.evaluation.align
     registered = RegisteredScans(scans, outputs.voxel_size) if outputs.registered_scans else None

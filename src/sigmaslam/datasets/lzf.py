@@ -121,9 +121,10 @@ def _compiled_decoder():
     # compressed PCD is read (the CLI imports the readers to check its arguments)
     from .. import compiled
 
+    if not compiled.AVAILABLE:
+        return None
     if not _compiled_loop:
-        _compiled_loop.append(None if compiled.numba is None
-                              else compiled.numba.njit(cache=True, nogil=True)(_decode_loop))
+        _compiled_loop.append(compiled.jit(_decode_loop))
     return _compiled_loop[0] if compiled.AVAILABLE else None
 
 

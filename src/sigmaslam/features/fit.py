@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
 
 from ..errors import ParameterError
+from ..quantiles import chi2  # scipy.stats costs ~0.45 s of CPU to import; the same quantiles
 
 Array = NDArray[np.float64]
 

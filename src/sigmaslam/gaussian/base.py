@@ -151,11 +151,14 @@ def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array
     ``χ_i = m + S ξ_i``, ``S Sᵀ = P`` (eq 3), with their deviations.
 
     When ``P`` (every member of a batch) is positive definite the compiled kernel does the
-    factorization and the points in one call; otherwise (a singular or indefinite ``P``, NaNs,
+    factorization and the points in one call (a single problem: when its ``N·n²`` is at most
+    :data:`~sigmaslam.compiled.MAX_WORK`); otherwise (a singular or indefinite ``P``, NaNs,
     numba absent) numpy validates, falls back to an eigen-decomposition square root, or raises.
     """
     batched = m.ndim == 2
-    if compiled.AVAILABLE and m.shape[-1] <= compiled.MAX_DIMENSION:
+    n = m.shape[-1]
+    small = batched or xi.shape[-2] * n * n <= compiled.MAX_WORK  # a single problem: dispatch-bound
+    if compiled.AVAILABLE and n <= compiled.MAX_DIMENSION and small:
         if batched:
             X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
         else:
@@ -199,10 +202,13 @@ def _moments_kernel(
 ) -> tuple[Array, Array, Array] | None:
     """The compiled reduction: the whole of eq 4 in one call for a single problem or a batch
     without a residual or mean function; for a single problem with one, the (numpy) mean and the
-    compiled centred moments. ``None`` (nothing computed) for a batch with a residual or mean, or
-    more than :data:`~sigmaslam.compiled.MAX_DIMENSION` outputs."""
+    compiled centred moments. ``None`` (nothing computed) for a batch with a residual or mean,
+    more than :data:`~sigmaslam.compiled.MAX_DIMENSION` outputs, or a single problem of more than
+    :data:`~sigmaslam.compiled.MAX_WORK` multiply-adds ``N·(n + k)·k``."""
     if Y.ndim not in (2, 3) or Y.shape[-1] > compiled.MAX_DIMENSION:
         return None
+    if Y.ndim == 2 and Y.shape[0] * (dX.shape[1] + Y.shape[1]) * Y.shape[1] > compiled.MAX_WORK:
+        return None  # arithmetic-bound: numpy's BLAS is as fast
     plain = residual is None and mean is None
     if Y.ndim == 3:
         if not plain:

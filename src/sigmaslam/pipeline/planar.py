@@ -19,12 +19,14 @@ being evaluated.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import compiled
 from ..errors import ParameterError
 from ..gaussian import RULE_NAMES, make_rule
 from ..geometry import pose_to_state
@@ -174,7 +176,17 @@ def make_rule_for(settings: SlamSettings):
 
 class PlanarSlam:
     """Planar-landmark SLAM over scans: the :class:`~sigmaslam.slam.step.SlamStep` with the plane models,
-    the plane gating and the extents map, the filter state, and one record per scan."""
+    the plane gating and the extents map, the filter state, and one record per scan.
+
+    The filter runs on numpy, not on the compiled kernels (:attr:`use_kernels`): a scan makes
+    about ten filter operations, whose kernels save ~0.1 ms per scan in all (or lose, for the
+    large point sets of the stochastic rule), while loading them costs ~0.75 s of CPU once per
+    process — the whole fixed cost a short run is allowed (``docs/filters.md``, "When the kernels
+    pay"). A process that only runs planar SLAM therefore never imports numba.
+    """
+
+    #: whether :meth:`step` may use the compiled kernels (``sigmaslam.compiled``); off, see above
+    use_kernels: bool = False
 
     def __init__(self, settings: SlamSettings, initial_pose: Array):
         self.settings = settings
@@ -213,7 +225,9 @@ class PlanarSlam:
         if Q is None and odometry is not None:
             Q = noise.odometry_covariance(odometry)
         controls = [] if odometry is None else [Control(odometry, Q)]
-        outcome = self.slam_step(self.state, controls, Measurements(z, R, features=planes, stamp=scan_index))
+        with contextlib.nullcontext() if self.use_kernels else compiled.disabled():
+            measurements = Measurements(z, R, features=planes, stamp=scan_index)
+            outcome = self.slam_step(self.state, controls, measurements)
         total = time.perf_counter() - t0
         st = self.stage_seconds
         timings = {"predict": st.get("predict", 0.0),

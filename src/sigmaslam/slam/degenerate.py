@@ -47,9 +47,9 @@ from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from ..errors import ParameterError
+from ..quantiles import chi2  # scipy.stats costs ~0.45 s of CPU to import; the same quantiles
 from .association import Association
 from .observations import Measurements
 from .state import SlamState
