@@ -287,7 +287,8 @@ def test_a_single_arithmetic_bound_reduction_or_point_set_goes_to_numpy(monkeypa
 
 def test_numba_is_imported_on_the_first_kernel_call_only_and_a_planar_run_never_imports_it(tmp_path):
     """Importing the filter and running planar SLAM (which uses numpy: ``PlanarSlam.use_kernels``)
-    does not import numba, and its run.json says so; the first kernel call then imports it."""
+    does not import numba (nor scipy.stats or matplotlib), and its run.json
+    says so; the first kernel call then imports it."""
     import json
     import subprocess
     import sys
@@ -305,12 +306,14 @@ seq, truth = sequence(8)
 result = run_planar_slam(seq, "rspkf", ground_truth=truth)
 write_run(result, {str(tmp_path / "run")!r}, figures=False)
 before = "numba" in sys.modules
+slow = [m for m in ("scipy.stats", "matplotlib") if m in sys.modules]
 compiled.all_finite(np.ones(3))
-print(json.dumps([before, "numba" in sys.modules, compiled.describe()]))
+print(json.dumps([before, "numba" in sys.modules, compiled.describe(), slow]))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    before, after, described = json.loads(out.strip().splitlines()[-1])
+    before, after, described, slow = json.loads(out.strip().splitlines()[-1])
     assert not before and after
+    assert slow == []  # nor the other slow imports a run does not need
     assert described.startswith("compiled kernels (numba ")
     info = json.loads((tmp_path / "run" / "run.json").read_text())
     assert info["software"]["numerics"] == "numpy only (compiled kernels available, not used)"

@@ -18,8 +18,11 @@ Layers, lowest last; a module imports only from its own layer or lower ones (the
     quantiles                  χ² and Student-t quantiles from scipy.special (not scipy.stats: slow)
 """
 
-#: the package version, the single source of ``pyproject.toml``'s (a literal: reading the installed
-#: metadata through ``importlib.metadata`` cost 60-110 ms at every start of the command line)
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("sigmaslam")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0.1.0"
 
 __all__ = ["__version__"]

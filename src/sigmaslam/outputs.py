@@ -162,7 +162,7 @@ def software_versions() -> dict:
     """What produced a result: sigmaslam, Python and numpy versions and the numerical backend
     (compiled kernels or numpy only), for the ``run.json`` / ``settings.json`` of every run."""
     # lazy: the CLI imports this module to check ``--out`` before a command runs (and for
-    # ``--help``); compiled loads numba (~0.2 s), numpy and platform cost ~80 ms more there
+    # ``--help``); numpy and platform cost ~80 ms there (compiled no longer imports numba itself)
     import platform
 
     import numpy as np
