@@ -156,14 +156,14 @@ def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array
     numba absent) numpy validates, falls back to an eigen-decomposition square root, or raises.
     """
     batched = m.ndim == 2
-    n = m.shape[-1]
-    small = batched or xi.shape[-2] * n * n <= compiled.MAX_WORK  # a single problem: dispatch-bound
-    if compiled.AVAILABLE and n <= compiled.MAX_DIMENSION and small:
+    if compiled.AVAILABLE and m.shape[-1] <= compiled.MAX_DIMENSION:
         if batched:
             X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
-        else:
+        elif xi.size * m.shape[-1] <= compiled.MAX_WORK:  # N·n²: dispatch-bound, the kernel pays
             X, dX = np.empty(xi.shape), np.empty(xi.shape)
             ok = compiled.sigma_points(m, P, xi, X, dX)
+        else:
+            ok = False
         if ok:
             return m, P, X, dX
     m, P, _ = check_inputs(m, P)
@@ -207,14 +207,14 @@ def _moments_kernel(
     :data:`~sigmaslam.compiled.MAX_WORK` multiply-adds ``N·(n + k)·k``."""
     if Y.ndim not in (2, 3) or Y.shape[-1] > compiled.MAX_DIMENSION:
         return None
-    if Y.ndim == 2 and Y.shape[0] * (dX.shape[1] + Y.shape[1]) * Y.shape[1] > compiled.MAX_WORK:
-        return None  # arithmetic-bound: numpy's BLAS is as fast
     plain = residual is None and mean is None
     if Y.ndim == 3:
         if not plain:
             return None
         return compiled.moments_batch(dX, np.ascontiguousarray(Y), wm.reshape(-1, wm.shape[-1]),
                                       wc.reshape(-1, wc.shape[-1]))
+    if Y.size * (dX.shape[1] + Y.shape[1]) > compiled.MAX_WORK:  # N·(n + k)·k
+        return None  # arithmetic-bound: numpy's BLAS is as fast
     if plain:
         k, n = Y.shape[1], dX.shape[1]
         y, P_y, P_xy = np.empty(k), np.empty((k, k)), np.empty((n, k))
