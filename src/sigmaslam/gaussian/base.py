@@ -151,16 +151,19 @@ def points_of(m: Array, P: Array, xi: Array) -> tuple[Array, Array, Array, Array
     ``χ_i = m + S ξ_i``, ``S Sᵀ = P`` (eq 3), with their deviations.
 
     When ``P`` (every member of a batch) is positive definite the compiled kernel does the
-    factorization and the points in one call; otherwise (a singular or indefinite ``P``, NaNs,
+    factorization and the points in one call (a single problem: when its ``N·n²`` is at most
+    :data:`~sigmaslam.compiled.MAX_WORK`); otherwise (a singular or indefinite ``P``, NaNs,
     numba absent) numpy validates, falls back to an eigen-decomposition square root, or raises.
     """
     batched = m.ndim == 2
     if compiled.AVAILABLE and m.shape[-1] <= compiled.MAX_DIMENSION:
         if batched:
             X, dX, ok = compiled.sigma_points_batch(m, P, xi if xi.ndim == 3 else xi[None])
-        else:
+        elif xi.size * m.shape[-1] <= compiled.MAX_WORK:  # N·n²: dispatch-bound, the kernel pays
             X, dX = np.empty(xi.shape), np.empty(xi.shape)
             ok = compiled.sigma_points(m, P, xi, X, dX)
+        else:
+            ok = False
         if ok:
             return m, P, X, dX
     m, P, _ = check_inputs(m, P)
@@ -199,8 +202,9 @@ def _moments_kernel(
 ) -> tuple[Array, Array, Array] | None:
     """The compiled reduction: the whole of eq 4 in one call for a single problem or a batch
     without a residual or mean function; for a single problem with one, the (numpy) mean and the
-    compiled centred moments. ``None`` (nothing computed) for a batch with a residual or mean, or
-    more than :data:`~sigmaslam.compiled.MAX_DIMENSION` outputs."""
+    compiled centred moments. ``None`` (nothing computed) for a batch with a residual or mean,
+    more than :data:`~sigmaslam.compiled.MAX_DIMENSION` outputs, or a single problem of more than
+    :data:`~sigmaslam.compiled.MAX_WORK` multiply-adds ``N·(n + k)·k``."""
     if Y.ndim not in (2, 3) or Y.shape[-1] > compiled.MAX_DIMENSION:
         return None
     plain = residual is None and mean is None
@@ -209,6 +213,8 @@ def _moments_kernel(
             return None
         return compiled.moments_batch(dX, np.ascontiguousarray(Y), wm.reshape(-1, wm.shape[-1]),
                                       wc.reshape(-1, wc.shape[-1]))
+    if Y.size * (dX.shape[1] + Y.shape[1]) > compiled.MAX_WORK:  # N·(n + k)·k
+        return None  # arithmetic-bound: numpy's BLAS is as fast
     if plain:
         k, n = Y.shape[1], dX.shape[1]
         y, P_y, P_xy = np.empty(k), np.empty((k, k)), np.empty((n, k))
