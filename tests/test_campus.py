@@ -91,6 +91,25 @@ def test_world_planes_are_consistent(world):
     assert {"tree", "car", "person"} <= kinds_clutter and all(c["id"] >= CLUTTER_ID0 for c in world.clutter)
 
 
+def test_car_bodies_are_listed_planes_and_label_their_rays(world):
+    """A car body is a box: its sides and top are true planes; rays on them get those ids."""
+    by_id = {p["id"]: p for p in world.planes}
+    cars = [c for c in world.clutter if c["kind"] == "car"]
+    assert cars and all(len(c["planes"]) == 5 for c in cars)
+    for car in cars:
+        body = next(p for p in car["parts"] if p["shape"] == "box")
+        yaw = np.deg2rad(body["yaw"])
+        left = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        centre = np.array(body["center"], dtype=float)
+        face = centre + body["half"][1] * left  # middle of the +y side, clear of wheels and cabin
+        origin = face + 6.0 * left
+        t, lab = cast_rays(world.scene, origin, -left[None], 30.0)
+        plane = by_id[int(lab[0])]
+        assert plane["kind"] == "car" and int(lab[0]) in car["planes"]
+        np.testing.assert_allclose(np.array(plane["n"]), left, atol=1e-12)
+        assert t[0] == pytest.approx(6.0) and abs(np.array(plane["n"]) @ face + plane["d"]) < 1e-9
+
+
 def test_route_is_a_closed_loop_with_small_roll_and_pitch(world):
     truth, _ = campus_poses(468, 0, world)
     p = truth[:, :3, 3]

@@ -50,3 +50,44 @@ def test_counts_duplicates_wrong_matches_and_coplanar_groups():
     merged = map_truth(decisions, [{"landmark": 11, "merged": 12}], truth, [0, 1, 2], WORLD, 3)
     assert (merged.duplicates, merged.wrong_matches, merged.merges) == (0, 1, 1)
     assert (merged.clutter_landmarks, merged.extra_landmarks) == (1, 0)
+
+
+def _facets(slope: float) -> dict:
+    """Two ground facets meeting at x = 0: z = 0 for x < 0, z = slope·x beyond (a gently bent ground)."""
+    n1 = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
+    return {"scanner": {"range_noise": 0.025}, "planes": [
+        {"id": 0, "n": [0, 0, 1], "d": 0.0, "group": 0,
+         "polygon": [[-50, -50, 0], [0, -50, 0], [0, 50, 0], [-50, 50, 0]]},
+        {"id": 1, "n": n1.tolist(), "d": 0.0, "group": 1,
+         "polygon": [[0, -50, 0], [50, -50, 50 * slope], [50, 50, 50 * slope], [0, 50, 0]]},
+    ]}
+
+
+def _ground_at(x: float, slope: float) -> tuple[np.ndarray, dict]:
+    """Sensor 1.5 m above the ground at (x, 0), level; its measurement of the facet under it."""
+    z = slope * max(x, 0.0)
+    T = np.eye(4)
+    T[:3, 3] = [x, 0.0, z + 1.5]
+    n = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0) if x > 0 else np.array([0.0, 0.0, 1.0])
+    return T, {"z": [*n, float(n @ T[:3, 3] - n[2] * z - n[0] * x)], "centroid": [0.0, 0.0, -1.5]}
+
+
+def test_facets_are_one_plane_only_where_the_sensor_cannot_tell_them_apart():
+    """The rule of reference.truth: two facets are one plane for a landmark when over its region
+    they are within 3σ of the sensor (3 × 2.5 cm), and stay distinct when they diverge more."""
+    slope = 0.01
+    world = _facets(slope)
+    (Ta, za), (Tb, zb) = _ground_at(-1.0, slope), _ground_at(1.0, slope)
+    decisions = [_d(0, 0, "new", 5, za), _d(1, 0, "match", 5, zb), _d(2, 0, "match", 5, za)]
+    truth = np.stack([Ta, Tb, Ta])
+    # region 4 m across the seam: the facets differ by 1 cm there, one plane within the noise
+    small = {5: np.array([[-2.0, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]])}
+    t = map_truth(decisions, [], truth, [0, 1, 2], world, 1, regions=small)
+    assert (t.wrong_matches, t.true_planes, t.joined, t.shared) == (0, 1, 1, 0)
+    # region 40 m across: they differ by 20 cm at its end, so the landmark is a compromise plane
+    big = {5: np.array([[-20.0, -2, 0], [20, -2, 0], [20, 2, 0], [-20, 2, 0]])}
+    t = map_truth(decisions, [], truth, [0, 1, 2], world, 1, regions=big)
+    assert (t.wrong_matches, t.true_planes, t.joined, t.shared) == (1, 2, 0, 1)
+    # the rule off (0 σ): distinct whatever the region
+    t = map_truth(decisions, [], truth, [0, 1, 2], world, 1, regions=small, coplanar_sigmas=0.0)
+    assert t.wrong_matches == 1

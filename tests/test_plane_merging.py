@@ -75,6 +75,32 @@ def test_duplicates_found_and_distinct_parallel_planes_kept():
     assert policy.duplicates(same, []) == []  # only pairs with a landmark the step touched
 
 
+def test_duplicates_need_touching_extents_when_a_margin_is_set():
+    """Two pieces of one plane are merged only once their hulls come within the margin."""
+    rng = np.random.default_rng(5)
+    same = two_plane_state(rng, 0.0)
+    n = same.landmark(0)[:3]
+    u = np.cross(n, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    on_plane = -same.landmark(0)[3] * n  # a point of landmark 0's plane
+
+    def patch(shift: float) -> np.ndarray:
+        return on_plane + np.array([(a + shift) * u + b * v for a, b in ((0, 0), (2, 0), (2, 2), (0, 2))])
+
+    pm = PlaneMap()
+    for lid, shift in ((0, 0.0), (1, 2.0 + 3.0), (2, 0.0)):
+        h = patch(shift)
+        pm.extents[lid] = LandmarkExtent(h.mean(axis=0), np.eye(3) * 0.1, h, 100, 0, 0)
+    policy = PlaneMerging(probability=0.999, extent_margin=1.0)
+    assert policy.duplicates(same, [1], pm) == []          # 3 m apart on the plane
+    assert [(a, b) for a, b, _ in policy.duplicates(same, [1])] == [(0, 1)]   # no extents: χ² alone
+    h = patch(2.0 + 0.8)
+    pm.extents[1] = LandmarkExtent(h.mean(axis=0), np.eye(3) * 0.1, h, 100, 0, 0)
+    assert [(a, b) for a, b, _ in policy.duplicates(same, [1], pm)] == [(0, 1)]   # 0.8 m ≤ 1 m
+    assert [(a, b) for a, b, _ in PlaneMerging(0.999).duplicates(same, [1], pm)] == [(0, 1)]
+
+
 def test_merge_keeps_the_unit_normal_and_pools_the_extents():
     from sigmaslam.slam.planes import PlaneObservation
 

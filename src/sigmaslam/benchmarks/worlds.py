@@ -11,7 +11,7 @@ tuned to the world: the extractor runs with its defaults.
 For a finished run of such a folder (``sigmaslam run FOLDER --out RUN``, optionally followed by
 ``sigmaslam reference RUN --true-association``), :func:`map_row` adds the map's truth
 (:func:`~sigmaslam.reference.truth.map_truth`: landmarks, distinct true planes seen, duplicates,
-wrong matches) and the position errors of the filter, the odometry and, when the reference was
+wrong matches; each landmark's region is its hull in ``map.json``, in the estimated world frame) and the position errors of the filter, the odometry and, when the reference was
 solved, the oracle (true association through the batch reference).
 
 ``python -m sigmaslam.benchmarks.worlds FOLDER [STEP]`` prints one Markdown row of the extraction
@@ -74,12 +74,16 @@ def map_row(run_dir: str | Path, folder: str | Path) -> dict:
     info = json.loads((run_dir / "run.json").read_text(encoding="utf-8"))
     metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
     world = json.loads((folder / "world.json").read_text(encoding="utf-8"))
-    n_landmarks = len(json.loads((run_dir / "map.json").read_text(encoding="utf-8")).get("planes", []))
+    landmarks = json.loads((run_dir / "map.json").read_text(encoding="utf-8")).get("planes", [])
+    n_landmarks = len(landmarks)
+    regions = {int(p["id"]): np.asarray(p["hull"], dtype=float).reshape(-1, 3)
+               for p in landmarks if p.get("hull") is not None}
     decisions = [json.loads(line) for line in
                  (run_dir / "associations.jsonl").read_text(encoding="utf-8").splitlines() if line.strip()]
     scans = np.load(run_dir / "states.npz", allow_pickle=False)["scans"]
     truth = read_tum(run_dir / "groundtruth.tum")[1]
-    mt: MapTruth = map_truth(decisions, info.get("landmark_merges", []), truth, scans, world, n_landmarks)
+    mt: MapTruth = map_truth(decisions, info.get("landmark_merges", []), truth, scans, world, n_landmarks,
+                             regions=regions)
     pos = metrics["position_error"]
     odo = metrics.get("odometry_position_error", metrics.get("odometry", {}).get("position_error", {}))
     row = {"filter": info.get("filter"), "mean": pos["mean"], "max": pos["max"],
@@ -114,4 +118,4 @@ if __name__ == "__main__":
               f"| {_f(r['odometry_mean'], '.1f')} / {_f(r['odometry_max'], '.1f')} "
               f"| {t.landmarks} | {t.true_planes} | {t.landmarks_per_plane:.2f} | {t.duplicates} "
               f"({t.extra_landmarks} + {t.clutter_landmarks}) "
-              f"| {t.wrong_matches} / {t.labelled} | {t.merges} |")
+              f"| {t.wrong_matches} / {t.labelled} | {t.joined} | {t.unlabelled} | {t.merges} |")

@@ -153,6 +153,9 @@ class RunMapSettings:
     merge_probability: float | None = _SLAM.merge_probability
     """Merge two plane landmarks whose difference passes the χ²₃ test at this probability (the same
     plane mapped twice); none: never merge."""
+    merge_extents: bool = _SLAM.merge_extents
+    """Merge only landmarks whose extents touch within ``association.extent_margin`` (as a match
+    needs); false: the χ² test alone."""
 
     def __post_init__(self) -> None:
         v = self.merge_probability
@@ -257,6 +260,7 @@ class RunConfig:
                             sensor_range=self.association.sensor_range,
                             min_points=self.association.min_points,
                             merge_probability=self.map.merge_probability,
+                            merge_extents=self.map.merge_extents,
                             noise=dataclasses.replace(self.noise), association=self.association.gates())
 
     def extractor(self) -> Callable:

@@ -44,7 +44,7 @@ from .uos import GROUND_TRUTH_FILE, METADATA_FILE, NO_RETURN_CM, scan_file_name,
 Array = NDArray[np.float64]
 
 #: bump when the generated data changes, so cached copies are regenerated
-CAMPUS_VERSION = 3
+CAMPUS_VERSION = 4
 #: scans simulated per task handed to a worker process (a progress step)
 SCANS_PER_TASK = 8
 #: decimals of a centimetre written to the .3d files (1 → 0.1 mm, far below the range noise)

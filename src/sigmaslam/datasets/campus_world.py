@@ -7,10 +7,12 @@ plane 12 m apart, as do B1 and B2; N3 and E1 are turned off the axes). The groun
 patches with small tilts (piecewise linear in x, one cross slope in y), so the robot's roll and
 pitch change gently. Clutter is non-planar: trees (cylinder trunk + spherical crown), parked cars
 (a low box body with ellipsoid cabin, bumpers and wheels), people (thin cylinder + head), lamp
-posts and bushes, placed by a seeded generator away from the road and the buildings.
+posts and bushes, placed by a seeded generator away from the road and the buildings. A car's body
+is a box, so its side faces and top are exact planes: they are listed as true planes (kind
+``car``, ids in the car's clutter entry ``planes``); the curved parts are clutter.
 
 Every true plane ``nᵀx + d = 0`` (``‖n‖ = 1``, n pointing out of the solid, into free space) is
-listed with its id, kind (facade / ground / wall / roof), polygon and coplanar group; clutter
+listed with its id, kind (facade / ground / wall / roof / car), polygon and coplanar group; clutter
 objects are listed with their parts. Ray labels are plane ids (0, 1, ...) or clutter ids
 (:data:`CLUTTER_ID0` + k).
 """
@@ -174,18 +176,50 @@ class _Builder:
         )
 
     def clutter(self, kind: str, parts: list[dict]) -> int:
+        """A clutter object; its box parts (a car's body) are exact planes and are listed as such.
+
+        A box's four side faces and its top become true planes of kind ``kind`` (a landmark on a
+        car body is a landmark on a plane of the world, not clutter); their ids are the entry's
+        ``planes``. The bottom faces the ground and is never seen (:data:`HIDDEN`). The curved
+        parts (cabin, bumpers, wheels: ellipsoids) keep the clutter id.
+        """
         cid = CLUTTER_ID0 + len(self.world.clutter)
-        self.world.clutter.append({"id": cid, "kind": kind, "parts": parts})
+        entry: dict = {"id": cid, "kind": kind, "parts": parts}
+        self.world.clutter.append(entry)
         for p in parts:
             if p["shape"] == "box":
-                self.boxes.append(
-                    (np.array(p["center"]), np.array(p["half"]), np.deg2rad(p["yaw"]), [cid] * 6)
-                )
+                labels = self.box_faces(kind, f"{kind} {cid - CLUTTER_ID0}", np.array(p["center"], dtype=float),
+                                        np.array(p["half"], dtype=float), float(p["yaw"]))
+                entry.setdefault("planes", []).extend(lab for lab in labels if lab != HIDDEN)
+                self.boxes.append((np.array(p["center"]), np.array(p["half"]), np.deg2rad(p["yaw"]), labels))
             elif p["shape"] == "cylinder":
                 self.cyls.append((np.array(p["center"]), p["radius"], np.array(p["z"]), cid))
             else:
                 self.ells.append((np.array(p["center"]), np.array(p["axes"]), np.deg2rad(p["yaw"]), cid))
         return cid
+
+    def box_faces(self, kind: str, name: str, centre: Array, half: Array, yaw_deg: float) -> list[int]:
+        """List the side faces and the top of a box standing clear of the ground as true planes.
+
+        ``centre`` and ``half`` sizes in the box frame turned by ``yaw_deg`` about the vertical;
+        the face labels in the ray caster's order −x, +x, −y, +y, −z (:data:`HIDDEN`), +z, each
+        normal out of the solid.
+        """
+        yaw = np.deg2rad(yaw_deg)
+        c, s = np.cos(yaw), np.sin(yaw)
+        axes = (np.array([c, s, 0.0]), np.array([-s, c, 0.0]), np.array([0.0, 0.0, 1.0]))
+        labels = []
+        for i, side in ((0, "x"), (1, "y")):
+            u, v = axes[1 - i] * half[1 - i], axes[2] * half[2]
+            for sign in (-1.0, 1.0):
+                n = sign * axes[i]
+                mid = centre + sign * half[i] * axes[i]
+                poly = np.array([mid - u - v, mid + u - v, mid + u + v, mid - u + v])
+                labels.append(self.plane(kind, f"{name} {'-+'[int(sign > 0)]}{side}", n, mid, poly))
+        top = centre + half[2] * axes[2]
+        u, v = axes[0] * half[0], axes[1] * half[1]
+        poly = np.array([top - u - v, top + u - v, top + u + v, top - u + v])
+        return [*labels, HIDDEN, self.plane(kind, f"{name} top", axes[2], top, poly)]
 
     def scene(self) -> Scene:
         w = self.world

@@ -115,6 +115,8 @@ class SlamSettings:
             candidates; None: the scan's reach (its farthest plane point, ``scan_reach``).
         merge_probability: merge two landmarks that are the same plane at this χ²₃ probability
             (:class:`~sigmaslam.slam.plane_merging.PlaneMerging`); None: never merge.
+        merge_extents: merge only landmarks whose extents touch within the association's
+            ``extent_margin`` (as a match needs); False: the χ² test alone.
         min_points: measured planes with fewer points are ignored.
     """
 
@@ -129,6 +131,7 @@ class SlamSettings:
     sensor_range: float | None = None
     min_points: int = 0
     merge_probability: float | None = None
+    merge_extents: bool = True
     noise: NoiseSettings = field(default_factory=NoiseSettings)
     association: AssociationSettings = field(default_factory=AssociationSettings)
 
@@ -186,7 +189,9 @@ class PlanarSlam:
         self.stage_seconds: dict[str, float] = {}
         associator = PlaneGating(observation, self.map, settings.association, settings.sensor_range)
         recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes)
-        merging = None if settings.merge_probability is None else PlaneMerging(settings.merge_probability)
+        merging = None if settings.merge_probability is None else PlaneMerging(
+            settings.merge_probability,
+            extent_margin=settings.association.extent_margin if settings.merge_extents else None)
         landmark_map = PlaneLandmarkMap(self.map, engine, merging)
         gates = settings.association
         guard = None if gates.weak_information is None else DoNoHarm(observation, gates.weak_information,

@@ -9,12 +9,20 @@ apart stay apart; among several, the smallest ``|Δd| + gap`` wins. Planes match
 (clutter, a segment bridging a corner) get ``None``.
 
 :func:`map_truth` counts, for a finished run, the duplicate landmarks and the wrong matches against
-those labels.
+those labels. Two true planes that one plane explains within the sensor's noise over the region a
+landmark covers (a gently bent ground made of planar facets, seen over a few metres) are one plane
+*for that landmark*: its measurements on either are not wrong matches, and the two count as one true
+plane seen. The rule, with ``k = coplanar_sigmas`` (3): the normals are within ``max_angle`` and the
+region's points, put on one plane, are within ``k σ`` of the other, σ the sensor's point noise along
+the beam at the landmark's typical range (``world.json`` ``scanner``: a lidar's ``range_noise``, a
+depth camera's ``depth_noise_k r²``). Facets that diverge by more over the landmark's extent stay
+distinct: a landmark spanning them is a compromise plane, and its minority measurements are wrong
+matches.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -82,18 +90,22 @@ class MapTruth:
     Attributes:
         landmarks: landmarks in the final map (after merges).
         true_planes: distinct true planes seen: the coplanar ``group`` s of ``world.json`` (one
-            infinite plane, however far apart its pieces) that some used measurement belongs to.
+            infinite plane, however far apart its pieces) that some used measurement belongs to,
+            with groups one plane explains over a landmark's region (``joined``) counted once.
         duplicates: ``landmarks − true_planes`` (negative: distinct planes shared a landmark).
         wrong_matches: used measurements (``match`` or ``new``) whose true plane differs from the
-            majority true plane of their (final) landmark.
+            majority true plane of their (final) landmark, and is not one plane with it over the
+            landmark's region.
         labelled: used measurements with a true plane; ``unlabelled``: without one (clutter, a
             segment across an edge), left out of the counts above.
-        shared: landmarks whose measurements come from more than one true plane.
+        shared: landmarks whose measurements come from more than one true plane (after joining).
         merges: landmark merges of the run.
-        clutter_landmarks: landmarks none of whose used measurements has a true plane (car bodies,
-            segments across an edge): part of ``duplicates``, not a plane mapped twice.
+        clutter_landmarks: landmarks none of whose used measurements has a true plane (curved
+            clutter, segments across an edge): part of ``duplicates``, not a plane mapped twice.
         extra_landmarks: landmarks beyond the first of each true plane (by majority): the planes
             mapped twice.
+        joined: pairs of distinct true planes found to be one plane within the noise over the
+            region of a landmark holding measurements of both.
     """
 
     landmarks: int
@@ -106,6 +118,7 @@ class MapTruth:
     merges: int
     clutter_landmarks: int = 0
     extra_landmarks: int = 0
+    joined: int = 0
 
     @property
     def landmarks_per_plane(self) -> float:
@@ -116,6 +129,39 @@ class MapTruth:
         return {**asdict(self), "landmarks_per_plane": self.landmarks_per_plane}
 
 
+def sensor_sigma(world: dict, ranges: ArrayLike) -> Array:
+    """The point noise σ (m) along the beam at ``ranges`` of the sensor ``world["scanner"]`` declares.
+
+    A lidar: its ``range_noise``; a depth camera: ``depth_noise_k r²`` (the range taken as the
+    depth). NaN when the world declares neither.
+    """
+    r = np.asarray(ranges, dtype=float)
+    scanner = world.get("scanner") if isinstance(world.get("scanner"), dict) else {}
+    if scanner.get("type") == "depth camera" and "depth_noise_k" in scanner:
+        return float(scanner["depth_noise_k"]) * r**2
+    if "range_noise" in scanner:
+        return np.full(r.shape, float(scanner["range_noise"]))
+    return np.full(r.shape, np.nan)
+
+
+def one_plane_over(a: ArrayLike, b: ArrayLike, points: ArrayLike, tolerance: float, max_angle: float) -> bool:
+    """Whether the planes ``a = [n, d]`` and ``b`` are one plane over ``points`` ``(M, 3)`` within ``tolerance``.
+
+    True when the normals (taken toward the same side) are within ``max_angle`` degrees and every
+    point, projected onto ``a``, lies within ``tolerance`` metres of ``b``.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a[:3] @ b[:3] < 0.0:
+        b = -b
+    if a[:3] @ b[:3] < np.cos(np.deg2rad(max_angle)):
+        return False
+    X = np.asarray(points, dtype=float).reshape(-1, 3)
+    if not len(X) or not np.isfinite(tolerance):
+        return False
+    on_a = X - (X @ a[:3] + a[3])[:, None] * a[:3]
+    return bool(np.max(np.abs(on_a @ b[:3] + b[3])) <= tolerance)
+
+
 def map_truth(
     decisions: Sequence[dict],
     merges: Sequence[dict],
@@ -123,15 +169,24 @@ def map_truth(
     scans: ArrayLike,
     world: dict,
     n_landmarks: int,
+    regions: Mapping[int, ArrayLike] | None = None,
+    coplanar_sigmas: float = 3.0,
+    max_angle: float = 5.0,
 ) -> MapTruth:
     """Duplicates and wrong matches of a run against ``world.json``.
 
     ``decisions`` is the association log (each used decision records ``z``, ``centroid``); each
     used measurement is labelled with :func:`label_planes` at the true pose ``truth[k]`` of its
     scan (``scans[k]`` the scan index), its landmark is followed through ``merges`` to the one it
-    ended in, and the true planes are compared as coplanar groups.
+    ended in, and the true planes are compared as coplanar groups. ``regions`` maps a final
+    landmark id to world points of the region it covers (its hull in ``map.json``); without one,
+    the true world positions of its measurements' centroids. Within a landmark, two groups that
+    are one plane over that region within ``coplanar_sigmas`` σ of the sensor's noise
+    (:func:`one_plane_over`, :func:`sensor_sigma` at the median range of its measurements'
+    centroids) count as one (the module's rule).
     """
     group = {int(p["id"]): int(p.get("group", p["id"])) for p in world.get("planes", [])}
+    plane_of = {int(p["id"]): np.array([*p["n"], p["d"]], dtype=float) for p in world.get("planes", [])}
     into = {int(m["merged"]): int(m["landmark"]) for m in merges}
 
     def final(lid: int) -> int:
@@ -146,26 +201,58 @@ def map_truth(
         if d.get("kind") in ("match", "new") and d.get("landmark") is not None and int(d["scan"]) in k_of:
             by_scan.setdefault(int(d["scan"]), []).append(d)
     members: dict[int, list[int]] = {}
+    where: dict[int, list[Array]] = {}   # true world centroids of each landmark's labelled measurements
+    ranges: dict[int, list[float]] = {}
     used: set[int] = set()
     unlabelled = 0
     for scan, ds in by_scan.items():
-        labels = label_planes([d["z"] for d in ds], [d["centroid"] for d in ds], T[k_of[scan]], world)
+        Tk = T[k_of[scan]]
+        labels = label_planes([d["z"] for d in ds], [d["centroid"] for d in ds], Tk, world)
         for d, lab in zip(ds, labels):
-            used.add(final(int(d["landmark"])))
+            lid = final(int(d["landmark"]))
+            used.add(lid)
             if lab is None:
                 unlabelled += 1
-            else:
-                members.setdefault(final(int(d["landmark"])), []).append(group.get(lab, lab))
-    wrong, shared, seen = 0, 0, set()
-    majority: dict[int, int] = {}
-    for labs in members.values():
-        values, counts = np.unique(labs, return_counts=True)
-        majority[int(values[np.argmax(counts)])] = majority.get(int(values[np.argmax(counts)]), 0) + 1
+                continue
+            c = np.asarray(d["centroid"], dtype=float)
+            members.setdefault(lid, []).append(group.get(lab, lab))
+            where.setdefault(lid, []).append(Tk[:3, :3] @ c + Tk[:3, 3])
+            ranges.setdefault(lid, []).append(float(np.linalg.norm(c)))
+    parent: dict[int, int] = {}
+
+    def root(g: int) -> int:
+        while parent.get(g, g) != g:
+            g = parent[g]
+        return g
+
+    wrong, shared, joined, seen = 0, 0, 0, set()
+    tops: list[int] = []   # each landmark's majority class
+    for lid, labs in members.items():
+        values = sorted(set(labs))
+        seen.update(values)
+        cls = {v: v for v in values}   # each group's class within this landmark
+        if len(values) > 1:
+            region = regions.get(lid) if regions is not None else None
+            pts = np.asarray(region if region is not None and len(region) else where[lid], dtype=float)
+            tol = coplanar_sigmas * float(sensor_sigma(world, np.median(ranges[lid])))
+            for i, a in enumerate(values):
+                for b in values[i + 1:]:
+                    if cls[b] == b and one_plane_over(plane_of[a], plane_of[b], pts, tol, max_angle):
+                        cls[b] = cls[a]
+                        joined += 1
+                        ra, rb = root(a), root(b)
+                        if ra != rb:
+                            parent[max(ra, rb)] = min(ra, rb)
+        c_values, counts = np.unique([cls[v] for v in labs], return_counts=True)
+        tops.append(int(c_values[np.argmax(counts)]))
         wrong += int(len(labs) - counts.max())
-        shared += int(len(values) > 1)
-        seen.update(int(v) for v in values)
-    return MapTruth(landmarks=int(n_landmarks), true_planes=len(seen),
-                    duplicates=int(n_landmarks) - len(seen), wrong_matches=wrong,
+        shared += int(len(c_values) > 1)
+    majority: dict[int, int] = {}
+    for top in tops:
+        majority[root(top)] = majority.get(root(top), 0) + 1
+    n_true = len({root(g) for g in seen})
+    return MapTruth(landmarks=int(n_landmarks), true_planes=n_true,
+                    duplicates=int(n_landmarks) - n_true, wrong_matches=wrong,
                     labelled=sum(len(v) for v in members.values()), unlabelled=unlabelled,
                     shared=shared, merges=len(merges), clutter_landmarks=len(used - set(members)),
-                    extra_landmarks=sum(c - 1 for c in majority.values()))
+                    extra_landmarks=sum(c - 1 for c in majority.values()), joined=joined)

@@ -10,7 +10,11 @@ coordinates at ``a``'s normal,
 which is linear in the landmarks (``B`` is held fixed at the estimate), with the joint covariance
 of the two landmark blocks (their cross-covariance included): the pair is the same plane when
 ``d² = rᵀ (J P_ab Jᵀ)⁻¹ r < χ²₃(p)`` (J = ∂r/∂(m_a, m_b)) and their normals agree within
-``max_normal_angle``. Merging conditions the whole state on ``r = 0`` — a measurement update of the
+``max_normal_angle``, and — with ``extent_margin`` set — their extents touch: the two hulls, put
+on ``a``'s plane, come within ``extent_margin`` metres of each other (the association's extent test,
+so two pieces of one infinite plane far apart, or two nearly coplanar facets of a bent ground that
+only meet at a seam far from where either was seen, stay apart as the association keeps them).
+Merging conditions the whole state on ``r = 0`` — a measurement update of the
 pseudo-measurement ``z = 0`` of ``r`` with a noise of ``equality_sigma²`` (the equality is enforced
 to that standard deviation; it keeps the innovation covariance positive definite when the two
 landmarks are already nearly identical) — by the engine's rule on the two landmark blocks, the rest
@@ -29,7 +33,7 @@ from ..filter import update
 from ..linalg import solve_psd
 from ..quantiles import chi2
 from .engine import SlamEngine
-from .plane_map import PlaneMap
+from .plane_map import PlaneMap, convex_polygon, plane_coordinates, polygon_distance
 from .planes import tangent_basis
 from .state import SlamState
 
@@ -74,16 +78,32 @@ class PlaneMerging:
         max_normal_angle: degrees; landmarks whose normals differ more are never the same plane.
         max_distance: metres; a cheap pre-selection on ``|d_a − d_b|`` before the χ² test.
         equality_sigma: the standard deviation to which the merge enforces the equality.
+        extent_margin: metres; with extents given, only landmarks whose hulls come this close on
+            the kept plane are merged; None: the χ² test alone.
     """
 
     probability: float = 0.999
     max_normal_angle: float = 10.0
     max_distance: float = 1.0
     equality_sigma: float = 1e-6
+    extent_margin: float | None = None
 
-    def duplicates(self, state: SlamState, touched: list[int]) -> list[tuple[int, int, float]]:
+    def touching(self, extents: PlaneMap, keep: int, drop: int, plane: Array) -> bool:
+        """Whether the hulls of ``keep`` and ``drop`` come within ``extent_margin`` on ``plane``."""
+        if self.extent_margin is None or keep not in extents or drop not in extents:
+            return True
+        a, b = extents.extents[keep].hull, extents.extents[drop].hull
+        if not len(a) or not len(b):
+            return True
+        P = convex_polygon(plane_coordinates(a, plane))
+        Q = convex_polygon(plane_coordinates(b, plane))
+        return polygon_distance(P, Q) <= self.extent_margin
+
+    def duplicates(self, state: SlamState, touched: list[int],
+                   extents: PlaneMap | None = None) -> list[tuple[int, int, float]]:
         """Pairs ``(keep, drop, d²)`` among the landmarks, each pair with one of ``touched`` (the
-        landmarks a step matched or created), most similar first, each landmark in at most one pair."""
+        landmarks a step matched or created), most similar first, each landmark in at most one pair;
+        with ``extents``, only pairs whose extents touch (:meth:`touching`)."""
         ids = state.landmark_ids
         if len(ids) < 2 or not touched:
             return []
@@ -101,7 +121,7 @@ class PlaneMerging:
             for i in np.nonzero(close)[0]:
                 keep, drop = (ids[i], t) if ids[i] < t else (t, ids[i])
                 d2 = self.mahalanobis2(state, keep, drop)
-                if d2 < gate:
+                if d2 < gate and (extents is None or self.touching(extents, keep, drop, state.landmark(keep))):
                     found.append((d2, keep, drop))
         pairs, used = [], set()
         for d2, keep, drop in sorted(found):
@@ -120,9 +140,10 @@ class PlaneMerging:
         S = J @ state.P[np.ix_(idx, idx)] @ J.T
         return float(r @ solve_psd(S, r))
 
-    def merge(self, engine: SlamEngine, state: SlamState, touched: list[int]) -> list[tuple[int, int, float]]:
+    def merge(self, engine: SlamEngine, state: SlamState, touched: list[int],
+              extents: PlaneMap | None = None) -> list[tuple[int, int, float]]:
         """Merge every duplicate pair found among ``touched`` and the others; returns the pairs."""
-        pairs = self.duplicates(state, touched)
+        pairs = self.duplicates(state, touched, extents)
         for keep, drop, _ in pairs:
             merge_planes(engine, state, keep, drop, self.equality_sigma)
         return pairs
@@ -146,7 +167,7 @@ class PlaneLandmarkMap:
         if self.merging is None:
             return []
         touched = [lid for _, lid in association.matches] + list(new_ids)
-        pairs = self.merging.merge(self.engine, state, touched)
+        pairs = self.merging.merge(self.engine, state, touched, self.extents)
         for keep, drop, _ in pairs:
             self.extents.absorb(keep, drop, state.landmark(keep))
         return [{"kind": "merge", "landmark": keep, "merged": drop, "mahalanobis2": round(float(d2), 4)}
