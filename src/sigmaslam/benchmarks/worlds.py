@@ -11,7 +11,8 @@ tuned to the world: the extractor runs with its defaults.
 For a finished run of such a folder (``sigmaslam run FOLDER --out RUN``, optionally followed by
 ``sigmaslam reference RUN --true-association``), :func:`map_row` adds the map's truth
 (:func:`~sigmaslam.reference.truth.map_truth`: landmarks, distinct true planes seen, duplicates,
-wrong matches; each landmark's region is its hull in ``map.json``, in the estimated world frame) and the position errors of the filter, the odometry and, when the reference was
+wrong matches; each landmark's region is its hull in ``map.json``, in the estimated world
+frame) and the position errors of the filter, the odometry and, when the reference was
 solved, the oracle (true association through the batch reference).
 
 ``python -m sigmaslam.benchmarks.worlds FOLDER [STEP]`` prints one Markdown row of the extraction

@@ -188,7 +188,8 @@ class _Builder:
         self.world.clutter.append(entry)
         for p in parts:
             if p["shape"] == "box":
-                labels = self.box_faces(kind, f"{kind} {cid - CLUTTER_ID0}", np.array(p["center"], dtype=float),
+                labels = self.box_faces(kind, f"{kind} {cid - CLUTTER_ID0}",
+                                        np.array(p["center"], dtype=float),
                                         np.array(p["half"], dtype=float), float(p["yaw"]))
                 entry.setdefault("planes", []).extend(lab for lab in labels if lab != HIDDEN)
                 self.boxes.append((np.array(p["center"]), np.array(p["half"]), np.deg2rad(p["yaw"]), labels))

@@ -144,8 +144,9 @@ def sensor_sigma(world: dict, ranges: ArrayLike) -> Array:
     return np.full(r.shape, np.nan)
 
 
-def one_plane_over(a: ArrayLike, b: ArrayLike, points: ArrayLike, tolerance: float, max_angle: float) -> bool:
-    """Whether the planes ``a = [n, d]`` and ``b`` are one plane over ``points`` ``(M, 3)`` within ``tolerance``.
+def one_plane_over(a: ArrayLike, b: ArrayLike, points: ArrayLike, tolerance: float,
+                   max_angle: float) -> bool:
+    """Whether the planes ``a = [n, d]`` and ``b`` are one plane over ``points`` ``(M, 3)``.
 
     True when the normals (taken toward the same side) are within ``max_angle`` degrees and every
     point, projected onto ``a``, lies within ``tolerance`` metres of ``b``.

@@ -121,7 +121,8 @@ class PlaneMerging:
             for i in np.nonzero(close)[0]:
                 keep, drop = (ids[i], t) if ids[i] < t else (t, ids[i])
                 d2 = self.mahalanobis2(state, keep, drop)
-                if d2 < gate and (extents is None or self.touching(extents, keep, drop, state.landmark(keep))):
+                touch = extents is None or self.touching(extents, keep, drop, state.landmark(keep))
+                if d2 < gate and touch:
                     found.append((d2, keep, drop))
         pairs, used = [], set()
         for d2, keep, drop in sorted(found):
