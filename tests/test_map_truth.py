@@ -91,3 +91,12 @@ def test_facets_are_one_plane_only_where_the_sensor_cannot_tell_them_apart():
     # the rule off (0 σ): distinct whatever the region
     t = map_truth(decisions, [], truth, [0, 1, 2], world, 1, regions=small, coplanar_sigmas=0.0)
     assert t.wrong_matches == 1
+
+
+def test_sensor_sigma_from_the_worlds_scanner():
+    from sigmaslam.reference.truth import sensor_sigma
+
+    np.testing.assert_allclose(sensor_sigma({"scanner": {"range_noise": 0.03}}, [1.0, 50.0]), [0.03, 0.03])
+    depth = {"scanner": {"type": "depth camera", "depth_noise_k": 1.425e-3}}
+    np.testing.assert_allclose(sensor_sigma(depth, [2.0, 4.0]), [1.425e-3 * 4, 1.425e-3 * 16])
+    assert np.isnan(sensor_sigma({}, 3.0))  # no declared sensor: no plane pair is ever joined
