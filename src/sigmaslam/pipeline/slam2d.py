@@ -20,6 +20,13 @@ is the same for any ``max_dt`` up to the discretization of the motion model. ``c
 The filter starts at the first ``TRUTH`` pose (or the origin without truth), with covariance
 diag(σ²) from ``NOISE initial`` (default σ = 0.01 m, 0.01 m, 0.005 rad).
 
+**Odometry bias states** (``turn_rate_bias``, ``ODOM_VW`` logs only; off by default): the vehicle is
+``[x, y, φ, b_ω]`` (with ``speed_scale`` also ``s_v``) and the held command moves it by
+:class:`~sigmaslam.slam.models2d.BiasedUnicycle` (ω_true = ω_cmd − b_ω, v_true = (1 + s_v) v_cmd),
+each bias a random walk of density σ_b (per √s), prior N(mean, σ²) from the settings
+(docs/calibration.md, "Odometry bias"). The result's ``poses`` and ``covariances`` stay the pose
+``[x, y, φ]``; the bias estimates are in ``bias`` and ``bias_sigma``.
+
 :func:`run_slam2d` does no I/O; :mod:`.slam2d_metrics` evaluates a result against the log's truth,
 :mod:`.slam2d_outputs` writes a result folder and :mod:`.slam2d_figures` draws its figures.
 """
@@ -57,6 +64,14 @@ __all__ = [
 ]
 
 DEFAULT_INITIAL_SIGMA = (0.01, 0.01, 0.005)
+#: prior σ of the turn-rate bias b_ω (rad/s) when nothing is calibrated: 0.01 rad/s ≈ 0.57 °/s, a
+#: loose bound for wheel-odometry turn-rate errors (a calibrated value: ``sigmaslam calibrate``)
+DEFAULT_TURN_RATE_BIAS_SIGMA = 0.01
+#: random-walk density σ_b of b_ω (rad/s per √s) when nothing is calibrated
+DEFAULT_TURN_RATE_BIAS_DENSITY = 1e-4
+#: prior σ of the speed scale error s_v (relative) and its random-walk density (per √s)
+DEFAULT_SPEED_SCALE_SIGMA = 0.05
+DEFAULT_SPEED_SCALE_DENSITY = 1e-4
 
 
 @dataclass
@@ -83,6 +98,13 @@ class Slam2DSettings:
             whose removal restores consistency (leave-one-out); ``None`` = off.
         robust_loss: ``huber`` or ``student_t``: an M-estimation update (each observation one
             block, :class:`~sigmaslam.filter.RobustLoss` with its defaults); ``None``: Gaussian.
+        turn_rate_bias: estimate a turn-rate bias b_ω in the vehicle state (``ODOM_VW`` only;
+            ω_true = ω_cmd − b_ω, rad/s); its prior mean and σ and its random-walk density σ_b
+            (rad/s per √s) are ``turn_rate_bias_mean``, ``turn_rate_bias_sigma``,
+            ``turn_rate_bias_density``.
+        speed_scale: also estimate a speed scale error s_v (v_true = (1 + s_v) v_cmd; needs
+            ``turn_rate_bias``), prior ``speed_scale_mean``, ``speed_scale_sigma``, density
+            ``speed_scale_density`` (per √s).
     """
 
     filter: str = "rspkf"
@@ -101,6 +123,25 @@ class Slam2DSettings:
     joint_check: float | None = None
     robust_loss: str | None = None
     control_unit: str = "density"
+    turn_rate_bias: bool = False
+    turn_rate_bias_mean: float = 0.0
+    turn_rate_bias_sigma: float = DEFAULT_TURN_RATE_BIAS_SIGMA
+    turn_rate_bias_density: float = DEFAULT_TURN_RATE_BIAS_DENSITY
+    speed_scale: bool = False
+    speed_scale_mean: float = 0.0
+    speed_scale_sigma: float = DEFAULT_SPEED_SCALE_SIGMA
+    speed_scale_density: float = DEFAULT_SPEED_SCALE_DENSITY
+
+    @property
+    def bias_size(self) -> int:
+        """Bias states in the vehicle: 0, 1 (b_ω) or 2 (b_ω, s_v)."""
+        return (1 + int(self.speed_scale)) if self.turn_rate_bias else 0
+
+    def bias_prior(self) -> tuple[Array, Array, Array]:
+        """Mean, σ and random-walk density of the bias states (empty without them)."""
+        names = ("turn_rate_bias", "speed_scale")[: self.bias_size]
+        return tuple(np.array([float(getattr(self, f"{n}_{k}")) for n in names])
+                     for k in ("mean", "sigma", "density"))  # type: ignore[return-value]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -126,6 +167,8 @@ class Slam2DResult:
         covariance_health: the covariance repairs the filter needed (checks, repairs, by operation).
         log_likelihood: ``(K,)`` the Gaussian log-likelihood of each time stamp's innovations
             (summed over its updates, :class:`~sigmaslam.filter.UpdateRecord`; NaN without update).
+        bias, bias_sigma: ``(K, n_b)`` the odometry bias estimates ``[b_ω(, s_v)]`` and their σ
+            after each time stamp (``n_b = 0`` without bias states).
     """
 
     times: Array
@@ -141,10 +184,14 @@ class Slam2DResult:
     consistency: dict = field(default_factory=dict)
     covariance_health: dict = field(default_factory=dict)
     log_likelihood: Array = field(default_factory=lambda: np.zeros(0))
+    bias: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    bias_sigma: Array = field(default_factory=lambda: np.zeros((0, 0)))
 
 
-def _motion_factory(kind: str, wheelbase: float) -> Callable[[float], object]:
+def _motion_factory(kind: str, wheelbase: float, bias_size: int = 0) -> Callable[[float], object]:
     """The vehicle model of the log's odometry for an integration step of ``dt`` seconds."""
+    if kind == "vw" and bias_size:
+        return lambda dt: models2d.BiasedUnicycle(dt=dt, speed_scale=bias_size == 2)
     if kind == "vw":
         return lambda dt: models2d.Unicycle(dt=dt)
     if kind == "steer":
@@ -196,6 +243,17 @@ def resolve_settings(log: Log2D, settings: Slam2DSettings) -> Slam2DSettings:
             raise ParameterError(f"{name} noise standard deviations must be finite and {bound}, got {vals}")
     if not s.max_dt > 0.0 or not s.wheelbase > 0.0:
         raise ParameterError("max_dt and wheelbase must be > 0")
+    if s.speed_scale and not s.turn_rate_bias:
+        raise ParameterError("speed_scale needs turn_rate_bias (the bias states are [b_ω, s_v])")
+    if s.turn_rate_bias and (log.odometry_kind or "vw") != "vw":
+        raise ParameterError(f"{log.source}: odometry bias states need held ODOM_VW commands, not "
+                             f"{log.odometry_kind} odometry")
+    for n in ("turn_rate_bias", "speed_scale"):
+        mean, sigma, density = (getattr(s, f"{n}_{k}") for k in ("mean", "sigma", "density"))
+        if not (math.isfinite(mean) and math.isfinite(sigma) and sigma >= 0 and math.isfinite(density)
+                and density >= 0):
+            raise ParameterError(f"{n}: the prior mean must be finite and the prior σ and the density "
+                                 f"finite and >= 0, got {mean}, {sigma}, {density}")
     return s
 
 
@@ -242,7 +300,9 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     rule = make_rule(s.filter, rng=rng, **rule_params)
     observation = models2d.RangeBearing()
     kind = log.odometry_kind or "vw"
-    make_motion = _motion_factory(kind, s.wheelbase)
+    nb = s.bias_size
+    b_mean, b_sigma, b_density = s.bias_prior()
+    make_motion = _motion_factory(kind, s.wheelbase, nb)
     motions: dict[float, object] = {}
     held_Q: dict[float, Array] = {}
 
@@ -256,7 +316,12 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
         """One integration step of ``dt`` s of the held command ``u`` (Q of the step's length)."""
         key = round(dt, 9)
         if key not in held_Q:
-            held_Q[key] = models2d.held_command_covariance(s.control_noise, key, s.control_unit)
+            if nb:
+                held_Q[key] = motion_for(key).control_covariance(s.control_noise, b_density, s.control_unit)
+            else:
+                held_Q[key] = models2d.held_command_covariance(s.control_noise, key, s.control_unit)
+        if nb:
+            u = np.concatenate([u, np.zeros(nb)])
         return Control(u, held_Q[key], motion_for(key))
 
     health = CovarianceHealth()
@@ -275,11 +340,14 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
         raise ParameterError(f"{log.source}: the log has no time-stamped records")
     if times.size > 1 and log.odometry_kind != "delta":
         models2d.held_command_steps(float(np.max(np.diff(times))), s.max_dt)  # refuse a tiny max_dt up front
-    state = SlamState.initial(_initial_pose(log), np.diag(np.square(s.initial_noise)))
+    state = SlamState.initial(np.concatenate([_initial_pose(log), b_mean]),
+                              np.diag(np.square(np.concatenate([s.initial_noise, b_sigma]))))
     obs_start = np.searchsorted(log.observation_t, times, side="left")
     obs_stop = np.searchsorted(log.observation_t, times, side="right")
     poses = np.empty((times.size, 3))
     covs = np.empty((times.size, 3, 3))
+    bias = np.empty((times.size, nb))
+    bias_var = np.empty((times.size, nb))
     decisions: list[dict] = []
     nis = np.full(times.size, np.nan)
     nis_dof = np.zeros(times.size, dtype=int)
@@ -303,9 +371,11 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
             decisions.append({"t": t, "observations": int(i1 - i0), "matched": len(a.matches),
                               "new": len(a.new), "discarded": len(a.discarded),
                               "decisions": [d.to_dict() for d in a.decisions]})
-        nv = state.vehicle_size
-        poses[k] = state.x[:nv]
-        covs[k] = state.P[:nv, :nv]
+        poses[k] = state.x[:3]
+        covs[k] = state.P[:3, :3]
+        if nb:
+            bias[k] = state.x[3 : 3 + nb]
+            bias_var[k] = np.diagonal(state.P)[3 : 3 + nb]
         if observer is not None:
             observer(k, t, state)
         if progress is not None:
@@ -326,5 +396,5 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
         landmark_covariances=lm_cov, associations=decisions, settings=s.to_dict(), runtime=runtime,
         n_observations=int(log.observation_t.size),
         consistency=nis_consistency(nis, nis_dof).as_dict(steps=times), covariance_health=health.as_dict(),
-        log_likelihood=loglik,
+        log_likelihood=loglik, bias=bias, bias_sigma=np.sqrt(np.maximum(bias_var, 0.0)),
     )

@@ -34,6 +34,7 @@ from ..geometry import wrap_angle
 Array = NDArray[np.float64]
 
 __all__ = [
+    "BiasedUnicycle",
     "Bicycle",
     "RangeBearing",
     "RangeBearingInverse",
@@ -174,6 +175,110 @@ class Unicycle:
 
 
 @dataclass(frozen=True)
+class BiasedUnicycle:
+    """The held-command unicycle with odometry bias states in the vehicle (docs/calibration.md, "Odometry bias").
+
+    Vehicle ``x_v = [x, y, φ, b_ω]`` (``speed_scale = False``) or ``[x, y, φ, b_ω, s_v]``: the
+    commanded turn rate is off by a bias b_ω (rad/s) and the commanded speed by a relative scale
+    error s_v, so the vehicle moves as the :class:`Unicycle` with::
+
+        ω_true = ω_cmd − b_ω,    v_true = (1 + s_v) v_cmd
+
+    and the bias states are random walks, ``b_ω,k = b_ω + ε_b``, ``s_v,k = s_v + ε_s``. The walk's
+    increments enter as extra control components, ``u = [v, ω, ε_b(, ε_s)]`` with mean zero: over a
+    step of Δt their variance is σ_b² Δt for a density σ_b (rad/s per √s; :meth:`control_covariance`),
+    so every rule propagates them with its sigma points over ``[x_v, u]`` like the command noise.
+    The landmark models read only ``x_v[..., :3]``.
+    """
+
+    dt: float
+    speed_scale: bool = False
+    angle_indices: ClassVar[tuple[int, ...]] = (2,)
+
+    def __post_init__(self) -> None:
+        if not self.dt >= 0:
+            raise ParameterError(f"unicycle needs dt >= 0, got {self.dt}")
+
+    @property
+    def control_size(self) -> int:
+        """The command ``[v, ω]`` plus one random-walk increment per bias state."""
+        return 4 if self.speed_scale else 3
+
+    @property
+    def state_size(self) -> int:
+        """3 pose components plus 1 (b_ω) or 2 (b_ω, s_v) bias states."""
+        return 5 if self.speed_scale else 4
+
+    def with_dt(self, dt: float) -> BiasedUnicycle:
+        """The same model for another time step."""
+        return BiasedUnicycle(dt=float(dt), speed_scale=self.speed_scale)
+
+    def control_covariance(self, sigma: ArrayLike, bias_density: ArrayLike, unit: str = "density") -> Array:
+        """``Q`` of ``u = [v, ω, ε_b(, ε_s)]`` for one step of this model's ``dt``: the command block
+        of :func:`held_command_covariance` and ``diag(σ_b²) Δt`` for the random-walk increments."""
+        Qc = held_command_covariance(sigma, self.dt, unit)
+        qb = np.square(np.atleast_1d(np.asarray(bias_density, dtype=float))) * self.dt
+        nb = self.state_size - 3
+        if qb.size != nb:
+            raise ParameterError(f"the biased unicycle needs {nb} bias density value(s), got {qb.size}")
+        Q = np.zeros((2 + nb, 2 + nb))
+        Q[:2, :2] = Qc
+        Q[2:, 2:] = np.diag(qb)
+        return Q
+
+    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
+        """Predicted vehicle state(s); shapes ``(..., n_v)``, ``(..., n_u)`` → ``(..., n_v)``."""
+        xv, u = _broadcast(xv, u)
+        b = xv[..., 3]
+        w = u[..., 1] - b
+        v = u[..., 0] * (1.0 + xv[..., 4]) if self.speed_scale else u[..., 0]
+        phi = xv[..., 2]
+        pm = phi + 0.5 * w * self.dt
+        vdt = v * self.dt
+        out = [xv[..., 0] + vdt * np.cos(pm), xv[..., 1] + vdt * np.sin(pm), phi + w * self.dt, b + u[..., 2]]
+        if self.speed_scale:
+            out.append(xv[..., 4] + u[..., 3])
+        return np.stack(out, axis=-1)
+
+    def jacobian(self, xv: ArrayLike, u: ArrayLike) -> tuple[Array, Array]:
+        """``(∂f/∂x_v, ∂f/∂u)``, shapes ``(..., n_v, n_v)`` and ``(..., n_v, n_u)``."""
+        xv, u = _broadcast(xv, u)
+        dt = self.dt
+        scale = 1.0 + xv[..., 4] if self.speed_scale else 1.0
+        v = u[..., 0] * scale
+        w = u[..., 1] - xv[..., 3]
+        pm = xv[..., 2] + 0.5 * w * dt
+        c, s = np.cos(pm), np.sin(pm)
+        nv, nu = self.state_size, self.control_size
+        shape = np.broadcast_shapes(xv.shape[:-1], u.shape[:-1])
+        Jx = np.zeros((*shape, nv, nv))
+        for i in range(nv):
+            Jx[..., i, i] = 1.0
+        Jx[..., 0, 2] = -v * dt * s
+        Jx[..., 1, 2] = v * dt * c
+        # ∂/∂b_ω = −∂/∂ω
+        Jx[..., 0, 3] = v * dt * s * 0.5 * dt
+        Jx[..., 1, 3] = -v * dt * c * 0.5 * dt
+        Jx[..., 2, 3] = -dt
+        Ju = np.zeros((*shape, nv, nu))
+        Ju[..., 0, 0] = dt * c * scale
+        Ju[..., 1, 0] = dt * s * scale
+        Ju[..., 0, 1] = -v * dt * s * 0.5 * dt
+        Ju[..., 1, 1] = v * dt * c * 0.5 * dt
+        Ju[..., 2, 1] = dt
+        Ju[..., 3, 2] = 1.0
+        if self.speed_scale:
+            Jx[..., 0, 4] = u[..., 0] * dt * c
+            Jx[..., 1, 4] = u[..., 0] * dt * s
+            Ju[..., 4, 3] = 1.0
+        return Jx, Ju
+
+    def normalize(self, xv: ArrayLike) -> Array:
+        """Vehicle state(s) with the heading wrapped to [−π, π)."""
+        return _vehicle_normalize(xv)
+
+
+@dataclass(frozen=True)
 class RelativeOdometry:
     """A vehicle moved by an odometry increment ``u = [dx, dy, dθ]`` given in the robot frame.
 
@@ -248,7 +353,8 @@ class RangeBearing:
         return out
 
     def jacobian(self, xv: ArrayLike, xm: ArrayLike) -> tuple[Array, Array]:
-        """``(∂h/∂x_v, ∂h/∂x_m)`` of eq 28, shapes ``(..., 2, 3)`` and ``(..., 2, 2)``."""
+        """``(∂h/∂x_v, ∂h/∂x_m)`` of eq 28, shapes ``(..., 2, n_v)`` and ``(..., 2, 2)`` (``n_v`` the
+        vehicle size: the columns of rows past ``[x, y, φ]``, e.g. odometry bias states, are zero)."""
         xv = np.asarray(xv, dtype=float)
         xm = np.asarray(xm, dtype=float)
         dx = xm[..., 0] - xv[..., 0]
@@ -261,7 +367,7 @@ class RangeBearing:
         Hm[..., 0, 1] = dy / r
         Hm[..., 1, 0] = -dy / q
         Hm[..., 1, 1] = dx / q
-        Hv = np.zeros((*shape, 2, 3))
+        Hv = np.zeros((*shape, 2, xv.shape[-1]))  # vehicle rows past [x, y, φ] (odometry bias) do not enter
         Hv[..., :, :2] = -Hm
         Hv[..., 1, 2] = -1.0
         return Hv, Hm
@@ -286,14 +392,15 @@ class RangeBearingInverse:
         return np.stack([xv[..., 0] + r * np.cos(a), xv[..., 1] + r * np.sin(a)], axis=-1)
 
     def jacobian(self, xv: ArrayLike, z: ArrayLike) -> tuple[Array, Array]:
-        """``(∂g/∂x_v, ∂g/∂z)`` of eq 29, shapes ``(..., 2, 3)`` and ``(..., 2, 2)``."""
+        """``(∂g/∂x_v, ∂g/∂z)`` of eq 29, shapes ``(..., 2, n_v)`` and ``(..., 2, 2)`` (zero columns for
+        vehicle rows past ``[x, y, φ]``)."""
         xv = np.asarray(xv, dtype=float)
         z = np.asarray(z, dtype=float)
         a = xv[..., 2] + z[..., 1]
         r = z[..., 0]
         c, s = np.cos(a), np.sin(a)
         shape = np.broadcast_shapes(xv.shape[:-1], z.shape[:-1])
-        Gv = np.zeros((*shape, 2, 3))
+        Gv = np.zeros((*shape, 2, xv.shape[-1]))  # vehicle rows past [x, y, φ] do not enter
         Gv[..., 0, 0] = Gv[..., 1, 1] = 1.0
         Gv[..., 0, 2] = -r * s
         Gv[..., 1, 2] = r * c
