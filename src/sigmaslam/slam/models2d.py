@@ -176,7 +176,7 @@ class Unicycle:
 
 @dataclass(frozen=True)
 class BiasedUnicycle:
-    """The held-command unicycle with odometry bias states in the vehicle (docs/calibration.md, "Odometry bias").
+    """The held-command unicycle with odometry bias states (docs/calibration.md, "Odometry bias").
 
     Vehicle ``x_v = [x, y, φ, b_ω]`` (``speed_scale = False``) or ``[x, y, φ, b_ω, s_v]``: the
     commanded turn rate is off by a bias b_ω (rad/s) and the commanded speed by a relative scale
