@@ -46,6 +46,15 @@ def test_biased_unicycle_reduces_to_the_unicycle_and_its_jacobian_matches_differ
             np.testing.assert_allclose(Ju[:, :, j], (m(xv, u + d) - m(xv, u - d)) / (2 * h), atol=1e-8)
 
 
+def test_a_standing_robot_is_not_turned_by_the_bias():
+    xv = np.array([1.0, 2.0, 0.5, 0.2, 0.1])
+    u = np.array([0.0, 0.0, 0.01, -0.02])
+    m = models2d.BiasedUnicycle(dt=0.5, speed_scale=True, moving=False)
+    np.testing.assert_allclose(m(xv, u), [1.0, 2.0, 0.5, 0.21, 0.08])
+    Jx, _ = m.jacobian(xv, u)
+    np.testing.assert_array_equal(Jx, np.eye(5))
+
+
 def test_control_covariance_adds_the_random_walk_of_the_step():
     m = models2d.BiasedUnicycle(dt=0.05)
     Q = m.control_covariance((0.1, 0.02), 1e-3)

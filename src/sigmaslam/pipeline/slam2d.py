@@ -191,7 +191,8 @@ class Slam2DResult:
 def _motion_factory(kind: str, wheelbase: float, bias_size: int = 0) -> Callable[[float], object]:
     """The vehicle model of the log's odometry for an integration step of ``dt`` seconds."""
     if kind == "vw" and bias_size:
-        return lambda dt: models2d.BiasedUnicycle(dt=dt, speed_scale=bias_size == 2)
+        scale = bias_size == 2
+        return lambda dt, moving=True: models2d.BiasedUnicycle(dt=dt, speed_scale=scale, moving=moving)
     if kind == "vw":
         return lambda dt: models2d.Unicycle(dt=dt)
     if kind == "steer":
@@ -303,14 +304,14 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
     nb = s.bias_size
     b_mean, b_sigma, b_density = s.bias_prior()
     make_motion = _motion_factory(kind, s.wheelbase, nb)
-    motions: dict[float, object] = {}
+    motions: dict[tuple[float, bool], object] = {}
     held_Q: dict[float, Array] = {}
 
-    def motion_for(dt: float):
+    def motion_for(dt: float, moving: bool = True):
         key = round(dt, 9)
-        if key not in motions:
-            motions[key] = make_motion(key)
-        return motions[key]
+        if (key, moving) not in motions:
+            motions[key, moving] = make_motion(key, moving) if nb else make_motion(key)
+        return motions[key, moving]
 
     def held_control(u: Array, dt: float) -> Control:
         """One integration step of ``dt`` s of the held command ``u`` (Q of the step's length)."""
@@ -320,8 +321,9 @@ def run_slam2d(log: Log2D, settings: Slam2DSettings | None = None,
                 held_Q[key] = motion_for(key).control_covariance(s.control_noise, b_density, s.control_unit)
             else:
                 held_Q[key] = models2d.held_command_covariance(s.control_noise, key, s.control_unit)
-        if nb:
-            u = np.concatenate([u, np.zeros(nb)])
+        if nb:  # the bias acts while the robot moves (a zero command stands, whatever the bias)
+            moving = bool(np.any(u != 0.0))
+            return Control(np.concatenate([u, np.zeros(nb)]), held_Q[key], motion_for(key, moving))
         return Control(u, held_Q[key], motion_for(key))
 
     health = CovarianceHealth()

@@ -188,11 +188,14 @@ class BiasedUnicycle:
     increments enter as extra control components, ``u = [v, ω, ε_b(, ε_s)]`` with mean zero: over a
     step of Δt their variance is σ_b² Δt for a density σ_b (rad/s per √s; :meth:`control_covariance`),
     so every rule propagates them with its sigma points over ``[x_v, u]`` like the command noise.
-    The landmark models read only ``x_v[..., :3]``.
+    The landmark models read only ``x_v[..., :3]``. ``moving = False`` is the model of a zero command
+    (the robot stands): the bias and scale do not act, ``ω_true = ω_cmd``, ``v_true = v_cmd``; the
+    bias states still walk.
     """
 
     dt: float
     speed_scale: bool = False
+    moving: bool = True
     angle_indices: ClassVar[tuple[int, ...]] = (2,)
 
     def __post_init__(self) -> None:
@@ -211,7 +214,7 @@ class BiasedUnicycle:
 
     def with_dt(self, dt: float) -> BiasedUnicycle:
         """The same model for another time step."""
-        return BiasedUnicycle(dt=float(dt), speed_scale=self.speed_scale)
+        return BiasedUnicycle(dt=float(dt), speed_scale=self.speed_scale, moving=self.moving)
 
     def control_covariance(self, sigma: ArrayLike, bias_density: ArrayLike, unit: str = "density") -> Array:
         """``Q`` of ``u = [v, ω, ε_b(, ε_s)]`` for one step of this model's ``dt``: the command block
@@ -230,8 +233,9 @@ class BiasedUnicycle:
         """Predicted vehicle state(s); shapes ``(..., n_v)``, ``(..., n_u)`` → ``(..., n_v)``."""
         xv, u = _broadcast(xv, u)
         b = xv[..., 3]
-        w = u[..., 1] - b
-        v = u[..., 0] * (1.0 + xv[..., 4]) if self.speed_scale else u[..., 0]
+        on = 1.0 if self.moving else 0.0
+        w = u[..., 1] - on * b
+        v = u[..., 0] * (1.0 + on * xv[..., 4]) if self.speed_scale else u[..., 0]
         phi = xv[..., 2]
         pm = phi + 0.5 * w * self.dt
         vdt = v * self.dt
@@ -244,9 +248,10 @@ class BiasedUnicycle:
         """``(∂f/∂x_v, ∂f/∂u)``, shapes ``(..., n_v, n_v)`` and ``(..., n_v, n_u)``."""
         xv, u = _broadcast(xv, u)
         dt = self.dt
-        scale = 1.0 + xv[..., 4] if self.speed_scale else 1.0
+        on = 1.0 if self.moving else 0.0
+        scale = 1.0 + on * xv[..., 4] if self.speed_scale else 1.0
         v = u[..., 0] * scale
-        w = u[..., 1] - xv[..., 3]
+        w = u[..., 1] - on * xv[..., 3]
         pm = xv[..., 2] + 0.5 * w * dt
         c, s = np.cos(pm), np.sin(pm)
         nv, nu = self.state_size, self.control_size
@@ -257,9 +262,9 @@ class BiasedUnicycle:
         Jx[..., 0, 2] = -v * dt * s
         Jx[..., 1, 2] = v * dt * c
         # ∂/∂b_ω = −∂/∂ω
-        Jx[..., 0, 3] = v * dt * s * 0.5 * dt
-        Jx[..., 1, 3] = -v * dt * c * 0.5 * dt
-        Jx[..., 2, 3] = -dt
+        Jx[..., 0, 3] = on * v * dt * s * 0.5 * dt
+        Jx[..., 1, 3] = -on * v * dt * c * 0.5 * dt
+        Jx[..., 2, 3] = -on * dt
         Ju = np.zeros((*shape, nv, nu))
         Ju[..., 0, 0] = dt * c * scale
         Ju[..., 1, 0] = dt * s * scale
@@ -268,8 +273,8 @@ class BiasedUnicycle:
         Ju[..., 2, 1] = dt
         Ju[..., 3, 2] = 1.0
         if self.speed_scale:
-            Jx[..., 0, 4] = u[..., 0] * dt * c
-            Jx[..., 1, 4] = u[..., 0] * dt * s
+            Jx[..., 0, 4] = on * u[..., 0] * dt * c
+            Jx[..., 1, 4] = on * u[..., 0] * dt * s
             Ju[..., 4, 3] = 1.0
         return Jx, Ju
 
