@@ -23,6 +23,7 @@ from sigmaslam.eval.calibration import (
     mad_scale,
     observation_residuals,
     robust_scale,
+    turn_rate_bias,
 )
 from sigmaslam.geometry import wrap_angle
 from sigmaslam.pipeline.calibrate2d import calibrate_likelihood, slice_log
@@ -169,7 +170,8 @@ def test_calibrate_with_truth_on_the_example_log_recovers_the_generator_noise():
     for j, name in enumerate(("v", "w")):
         se = _se_trimmed(true_density[j], n)  # already in density units: window 1 s
         assert abs(cal.control[j] - true_density[j]) < 4 * se, name
-    assert cal.control_unit == "density" and len(cal.explanation) == 4
+    assert cal.control_unit == "density" and len(cal.explanation) == 5
+    assert cal.explanation[-1].startswith("turn-rate bias prior")
     assert set(cal.details["whiteness_density_by_window"]) >= {"0.5", "1", "2"}
 
 
@@ -327,3 +329,21 @@ def test_real_mrclam_robot2_slice_calibrates():
         assert obs[name]["sigma"] < obs[name]["std"] and obs[name]["outlier_fraction"] < 0.05
     assert all(v > 0 and math.isfinite(v) for v in (*cal.control, *cal.observation))
     assert cal.details["control_counts"]["windows"] >= 250
+
+
+def test_turn_rate_bias_prior_and_random_walk_from_the_truth():
+    """A constant bias and white command error: the prior mean is the bias (command − truth) within
+    4 of its standard errors, the Allan fit finds the white density and no random walk beyond the
+    noise of the longest τ's Allan variance (relative SE 1/√(2(N − 1)) of N non-overlapping τ)."""
+    rng = np.random.default_rng(5)
+    density, bias = (0.02, 0.01), (0.01, -0.002)
+    log = _synthetic_vw_log(rng, density=density, bias=bias, outlier_windows=0.0)
+    b = turn_rate_bias(log, 1.0)
+    assert abs(b["mean"] - (-bias[1])) <= 4.0 * b["mean_se"]
+    span = log.truth_t[-1] - log.truth_t[0]
+    tau = max(float(t) for t in b["allan"])
+    rel = 1.0 / math.sqrt(2.0 * (span // tau - 1))
+    assert abs(b["white_density"] - density[1]) <= 4.0 * rel * density[1]
+    assert b["density"] ** 2 * tau / 3.0 <= 4.0 * 2.0 * rel * density[1] ** 2 / tau
+    # the window σ of the mean error is the white density over √T
+    assert abs(b["sigma"] - density[1]) <= 4.0 * _se_trimmed(density[1], 3000)

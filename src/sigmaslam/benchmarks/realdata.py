@@ -86,12 +86,21 @@ def _prefix(log: Log2D, seconds: float | None) -> Log2D:
 CALIBRATION_WINDOW = 5.0
 
 
-def calibrate(folder: Path, window: float = CALIBRATION_WINDOW) -> tuple[Slam2DSettings, Calibration]:
-    """The noise of robot 2 against its truth, as the benchmark's settings (:data:`BASE` + noise)."""
+#: estimate the turn-rate bias b_ω online (its prior and random walk calibrated on robot 2,
+#: :func:`~sigmaslam.eval.calibration.turn_rate_bias`; docs/benchmarks.md, "Odometry bias states")
+ODOMETRY_BIAS = False
+
+
+def calibrate(folder: Path, window: float = CALIBRATION_WINDOW,
+              bias: bool = ODOMETRY_BIAS) -> tuple[Slam2DSettings, Calibration]:
+    """The noise of robot 2 against its truth, as the benchmark's settings (:data:`BASE` + noise, and
+    with ``bias`` the turn-rate bias state with robot 2's prior and random-walk density)."""
     log = read_mrclam(folder, CALIBRATION_ROBOT)
     cal = calibrate_with_truth(log, window=window)
+    b = cal.details["turn_rate_bias"]
     return replace(BASE, control_noise=tuple(cal.control), observation_noise=tuple(cal.observation),
-                   control_unit=cal.control_unit), cal
+                   control_unit=cal.control_unit, turn_rate_bias=bias, turn_rate_bias_mean=b["mean"],
+                   turn_rate_bias_sigma=b["sigma"], turn_rate_bias_density=b["density"]), cal
 
 
 def _filter_row(log: Log2D, result: Slam2DResult) -> dict:

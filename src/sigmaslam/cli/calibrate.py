@@ -63,6 +63,9 @@ def _summary(name: str, ev: dict | None) -> str:
 @click.option("--observation-noise", default=None, help="starting range, bearing σ")
 @click.option("--initial-noise", default=None, help="initial pose x, y (m), θ (rad) σ")
 @click.option("--max-dt", type=float, default=None, help="longest step for held commands, s  [0.1]")
+@click.option("--odometry-bias/--no-odometry-bias", default=False, show_default=True,
+              help="truth method, ODOM_VW: switch on the turn-rate bias state (model.turn_rate_bias); its "
+                   "calibrated prior and random walk are written either way")
 @click.option("--no-evaluate", is_flag=True, help="skip the before/after filter runs")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="base slam2d configuration (TOML); the written file is it with [noise] calibrated")
@@ -72,7 +75,7 @@ def _summary(name: str, ev: dict | None) -> str:
 def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, method: str, window: float,
               robust: str, filter_: str, max_evaluations: int, fit_fraction: float,
               control_noise: str | None, observation_noise: str | None, initial_noise: str | None,
-              max_dt: float | None, no_evaluate: bool, config_file: Path | None,
+              max_dt: float | None, odometry_bias: bool, no_evaluate: bool, config_file: Path | None,
               params: tuple[str, ...]) -> None:
     """Estimate the control and observation noise of the 2D log SOURCE and write a slam2d config.
 
@@ -120,19 +123,27 @@ def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, me
                                  "to the log or pass --control-noise and --observation-noise")
         cal = calibrate_likelihood(log, settings, fit_fraction=fit_fraction, max_evaluations=max_evaluations)
         split = cal.details["split_time"]
+    bias = cal.details.get("turn_rate_bias")
+    if odometry_bias and bias is None:
+        raise ParameterError(f"{source}: --odometry-bias needs the truth method on ODOM_VW odometry")
+    bias_keys = {} if bias is None else {
+        "turn_rate_bias": odometry_bias or base.model.turn_rate_bias, "turn_rate_bias_mean": bias["mean"],
+        "turn_rate_bias_sigma": bias["sigma"], "turn_rate_bias_density": bias["density"]}
     calibrated = dataclasses.replace(settings, control_noise=cal.control, observation_noise=cal.observation,
-                                     control_unit=cal.control_unit)
+                                     control_unit=cal.control_unit, **bias_keys)
     if not no_evaluate:
         cal.before = evaluate_noise(log, settings, split) if have_start else None
         cal.after = evaluate_noise(log, calibrated, split)
 
     tree = dataclasses.replace(base, noise=dataclasses.replace(
-        base.noise, control=cal.control, observation=cal.observation, control_unit=cal.control_unit))
+        base.noise, control=cal.control, observation=cal.observation, control_unit=cal.control_unit),
+        model=dataclasses.replace(base.model, **bias_keys))
     args = sys.argv[1:] or ["calibrate"]
     command = " ".join(shlex.quote(a) for a in ["sigmaslam", *args])
     header = [f"slam2d configuration written by: {command}",
               f"source: {log.source}" + (f" (robot {robot})" if robot is not None else ""),
-              f"method: {method} (docs/calibration.md); only [noise] control and observation were estimated,",
+              f"method: {method} (docs/calibration.md); only [noise] control and observation"
+              + (" and [model] turn_rate_bias_mean, _sigma, _density" if bias_keys else "") + " were estimated,",
               "the other keys are the base configuration's"]
     header += cal.explanation
     if not no_evaluate:

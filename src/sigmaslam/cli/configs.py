@@ -297,6 +297,22 @@ class Slam2DModelSettings:
     """L of the bicycle model for ``ODOM_STEER`` logs (m)."""
     max_dt: float = _S2D.max_dt
     """Longest integration step of a held command (s)."""
+    turn_rate_bias: bool = _S2D.turn_rate_bias
+    """Estimate a turn-rate bias b_ω in the vehicle state (ODOM_VW; ω_true = ω_cmd − b_ω)."""
+    turn_rate_bias_mean: float = _S2D.turn_rate_bias_mean
+    """Prior mean of b_ω (rad/s)."""
+    turn_rate_bias_sigma: float = _S2D.turn_rate_bias_sigma
+    """Prior σ of b_ω (rad/s)."""
+    turn_rate_bias_density: float = _S2D.turn_rate_bias_density
+    """Random-walk density σ_b of b_ω (rad/s per √s)."""
+    speed_scale: bool = _S2D.speed_scale
+    """Also estimate a speed scale error s_v (v_true = (1 + s_v) v_cmd; needs turn_rate_bias)."""
+    speed_scale_mean: float = _S2D.speed_scale_mean
+    """Prior mean of s_v."""
+    speed_scale_sigma: float = _S2D.speed_scale_sigma
+    """Prior σ of s_v."""
+    speed_scale_density: float = _S2D.speed_scale_density
+    """Random-walk density of s_v (per √s)."""
 
 
 @dataclass
@@ -363,7 +379,12 @@ class Slam2DConfig:
             p_match=a.gate_probability, p_new=a.new_landmark_probability, seed=self.filter.seed,
             n_max=self.filter.n_max, known_gate=a.known_gate_probability,
             joint_check=a.joint_check_probability, control_unit=self.noise.control_unit,
-            robust_loss=a.robust_loss)
+            robust_loss=a.robust_loss, **{k: getattr(self.model, k) for k in BIAS_KEYS})
+
+
+#: the ``[model]`` keys of the odometry bias states (the same names in :class:`Slam2DSettings`)
+BIAS_KEYS = tuple(f"{n}{k}" for n in ("turn_rate_bias", "speed_scale")
+                  for k in ("", "_mean", "_sigma", "_density"))
 
 
 #: the older slam2d file layout (every setting at the top level) -> section.key

@@ -17,6 +17,11 @@
 * *Increments* (``ODOM_DELTA``): each increment against the truth's relative pose over the same
   interval (in the frame of the earlier pose), σ per increment.
 * *Observations*: z − h(true pose at t, true landmark), bearing wrapped; σ of range and bearing.
+* *Turn-rate bias* (``ODOM_VW``, :func:`turn_rate_bias`): the prior of the filter's bias state
+  b_ω (ω_true = ω_cmd − b_ω): its mean is minus the centre of the window turn-rate errors (command
+  minus truth), its σ the robust σ of one window's mean error, and the random-walk density σ_b from
+  the Allan variance of the integrated turn-rate error, fitted as q/τ + σ_b² τ/3 (white command
+  error plus a rate random walk).
 
 Every σ is a robust scale (:func:`robust_scale`) so that outliers (misread barcodes, occlusions,
 wheel slip) do not inflate it; the fraction of residuals beyond 5 σ is reported.
@@ -48,9 +53,12 @@ __all__ = [
     "control_residuals",
     "mad_scale",
     "observation_residuals",
+    "allan_variance",
+    "fit_allan",
     "robust_scale",
     "trimmed_scale",
     "truth_at",
+    "turn_rate_bias",
 ]
 
 #: 1/Φ⁻¹(3/4): the MAD of N(0, σ²) is σ/1.4826, so 1.4826·MAD is consistent for σ
@@ -299,6 +307,78 @@ def observation_residuals(log: Log2D, max_gap: float = 0.25) -> tuple[Array, dic
                      "left_out_truth": int((~ok).sum())}
 
 
+# ----------------------------------------------------------------------------- odometry bias
+
+#: the Allan variance of the turn-rate error is evaluated on this grid (s) of the integrated error
+ALLAN_GRID = 0.1
+#: the cluster times τ (s) of the Allan fit start at the calibration window (below it the command
+#: error is not white: docs/calibration.md) and end where the log holds at least this many
+#: non-overlapping τ-long intervals
+ALLAN_MIN_INTERVALS = 9
+
+
+def allan_variance(log: Log2D, taus: ArrayLike, component: int = 1, grid: float = ALLAN_GRID) -> Array:
+    """Overlapping Allan variance of the held-command rate error (truth − command), per τ of ``taus``.
+
+    With ``E(t)`` the integrated error (``component`` 1: the truth's unwrapped heading minus ∫ω_cmd;
+    0: the truth's path length minus ∫v_cmd) sampled every ``grid`` s over the truth's span,
+    ``AVAR(τ) = ⟨(E(t + 2τ) − 2E(t + τ) + E(t))²⟩ / (2τ²)``. A constant bias cancels; white rate noise
+    of density q gives q/τ, a rate random walk of density K gives K²τ/3.
+    """
+    t0 = max(float(log.odometry_t[0]), float(log.truth_t[0]))
+    g = np.arange(t0, float(log.truth_t[-1]), grid)
+    if component == 1:
+        truth = np.interp(g, log.truth_t, np.unwrap(log.truth_pose[:, 2]))
+    else:
+        truth = np.interp(g, log.truth_t, _truth_path_length(log))
+    E = truth - _held_integrals(log, g)[:, component]
+    out = []
+    for tau in np.asarray(taus, dtype=float):
+        m = int(round(tau / grid))
+        if m < 1 or 2 * m >= E.size:
+            raise ParameterError(f"{log.source}: the Allan variance at τ = {tau:g} s needs a log longer than "
+                                 f"{2 * tau:g} s of truth")
+        d = E[2 * m:] - 2.0 * E[m:-m] + E[:-2 * m]
+        out.append(float(np.mean(d * d)) / (2.0 * (m * grid) ** 2))
+    return np.asarray(out)
+
+
+def fit_allan(taus: ArrayLike, avar: ArrayLike) -> tuple[float, float]:
+    """``(q, K)`` of ``AVAR(τ) = q/τ + K²τ/3`` by non-negative least squares on the relative errors
+    (each AVAR(τ) weighted by 1/AVAR(τ)): q the white-noise density², K the random-walk density."""
+    from scipy.optimize import nnls
+
+    taus = np.asarray(taus, dtype=float)
+    avar = np.asarray(avar, dtype=float)
+    A = np.column_stack([1.0 / taus, taus / 3.0]) / avar[:, None]
+    (q, k2), _ = nnls(A, np.ones_like(avar))
+    return float(q), float(math.sqrt(k2))
+
+
+def turn_rate_bias(log: Log2D, window: float, method: str = "trimmed", max_gap: float = 0.25) -> dict:
+    """The calibrated prior and random walk of the turn-rate bias state b_ω (module docstring).
+
+    Returns ``mean`` (rad/s, command − truth: ω_true = ω_cmd − b_ω), ``mean_se`` (its standard error,
+    σ_e/√n of the ``n`` windows), ``sigma`` (the robust σ_e of one ``window``'s mean turn-rate error),
+    ``density`` (σ_b, rad/s per √s, from :func:`fit_allan`), ``white_density`` (√q) and the Allan table.
+    """
+    res, _ = control_residuals(log, window, max_gap)
+    if res.shape[0] < 10:
+        raise ParameterError(f"{log.source}: only {res.shape[0]} usable windows for the turn-rate bias")
+    sc = robust_scale(res[:, 1], method)
+    span = float(log.truth_t[-1]) - max(float(log.odometry_t[0]), float(log.truth_t[0]))
+    top = span / ALLAN_MIN_INTERVALS
+    taus = [t for t in (window, 2 * window, 5 * window, 10 * window, 20 * window, 50 * window) if t <= top]
+    if len(taus) < 2:
+        raise ParameterError(f"{log.source}: the log is too short for the Allan fit of the turn-rate bias "
+                             f"(needs {ALLAN_MIN_INTERVALS * 2 * window:g} s of truth at a {window:g} s window)")
+    avar = allan_variance(log, taus)
+    q, k = fit_allan(taus, avar)
+    return {"mean": -sc.center, "mean_se": sc.sigma / math.sqrt(sc.n), "sigma": sc.sigma, "density": k,
+            "white_density": math.sqrt(q), "window_s": window,
+            "allan": {f"{t:g}": float(math.sqrt(a)) for t, a in zip(taus, avar)}}
+
+
 # ----------------------------------------------------------------------------- results
 
 
@@ -381,4 +461,16 @@ def calibrate_with_truth(log: Log2D, window: float = 1.0, method: str = "trimmed
                 check[f"{w:g}"] = [float(robust_scale(r[:, j], method).sigma * math.sqrt(w))
                                    for j in range(r.shape[1])]
         details["whiteness_density_by_window"] = check
+    b = None
+    if kind == "vw":
+        try:
+            b = turn_rate_bias(log, window, method, max_gap)
+        except ParameterError as exc:  # a short log: no bias prior, the noise still calibrates
+            lines.append(f"turn-rate bias: not calibrated ({exc})")
+    if b is not None:
+        details["turn_rate_bias"] = b
+        lines.append(f"turn-rate bias prior b_ω ~ N({b['mean']:+.3g}, {b['sigma']:.3g}²) rad/s (command − truth: "
+                     f"minus the centre of the mean w errors, ±{b['mean_se']:.2g}; σ of one {window:g} s window), "
+                     f"random walk σ_b = {b['density']:.3g} rad/s·√s⁻¹ (Allan fit q/τ + σ_b²τ/3 over "
+                     f"τ = {', '.join(b['allan'])} s; white part {b['white_density']:.3g} rad/s·√s)")
     return Calibration("truth", control, observation, "density", lines, details)
