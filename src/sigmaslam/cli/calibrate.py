@@ -143,7 +143,8 @@ def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, me
     header = [f"slam2d configuration written by: {command}",
               f"source: {log.source}" + (f" (robot {robot})" if robot is not None else ""),
               f"method: {method} (docs/calibration.md); only [noise] control and observation"
-              + (" and [model] turn_rate_bias_mean, _sigma, _density" if bias_keys else "") + " were estimated,",
+              + (" and [model] turn_rate_bias_mean, _sigma, _density" if bias_keys else "")
+              + " were estimated,",
               "the other keys are the base configuration's"]
     header += cal.explanation
     if not no_evaluate:

@@ -49,12 +49,12 @@ __all__ = [
     "MAD_FACTOR",
     "Calibration",
     "RobustScale",
+    "allan_variance",
     "calibrate_with_truth",
     "control_residuals",
+    "fit_allan",
     "mad_scale",
     "observation_residuals",
-    "allan_variance",
-    "fit_allan",
     "robust_scale",
     "trimmed_scale",
     "truth_at",
@@ -334,7 +334,7 @@ def allan_variance(log: Log2D, taus: ArrayLike, component: int = 1, grid: float 
     E = truth - _held_integrals(log, g)[:, component]
     out = []
     for tau in np.asarray(taus, dtype=float):
-        m = int(round(tau / grid))
+        m = round(float(tau) / grid)
         if m < 1 or 2 * m >= E.size:
             raise ParameterError(f"{log.source}: the Allan variance at τ = {tau:g} s needs a log longer than "
                                  f"{2 * tau:g} s of truth")
@@ -370,8 +370,9 @@ def turn_rate_bias(log: Log2D, window: float, method: str = "trimmed", max_gap: 
     top = span / ALLAN_MIN_INTERVALS
     taus = [t for t in (window, 2 * window, 5 * window, 10 * window, 20 * window, 50 * window) if t <= top]
     if len(taus) < 2:
+        need = ALLAN_MIN_INTERVALS * 2 * window
         raise ParameterError(f"{log.source}: the log is too short for the Allan fit of the turn-rate bias "
-                             f"(needs {ALLAN_MIN_INTERVALS * 2 * window:g} s of truth at a {window:g} s window)")
+                             f"(needs {need:g} s of truth at a {window:g} s window)")
     avar = allan_variance(log, taus)
     q, k = fit_allan(taus, avar)
     return {"mean": -sc.center, "mean_se": sc.sigma / math.sqrt(sc.n), "sigma": sc.sigma, "density": k,
@@ -469,8 +470,9 @@ def calibrate_with_truth(log: Log2D, window: float = 1.0, method: str = "trimmed
             lines.append(f"turn-rate bias: not calibrated ({exc})")
     if b is not None:
         details["turn_rate_bias"] = b
-        lines.append(f"turn-rate bias prior b_ω ~ N({b['mean']:+.3g}, {b['sigma']:.3g}²) rad/s (command − truth: "
-                     f"minus the centre of the mean w errors, ±{b['mean_se']:.2g}; σ of one {window:g} s window), "
+        lines.append(f"turn-rate bias prior b_ω ~ N({b['mean']:+.3g}, {b['sigma']:.3g}²) rad/s "
+                     f"(command − truth: minus the centre of the mean w errors, ±{b['mean_se']:.2g}; "
+                     f"σ of one {window:g} s window), "
                      f"random walk σ_b = {b['density']:.3g} rad/s·√s⁻¹ (Allan fit q/τ + σ_b²τ/3 over "
                      f"τ = {', '.join(b['allan'])} s; white part {b['white_density']:.3g} rad/s·√s)")
     return Calibration("truth", control, observation, "density", lines, details)
