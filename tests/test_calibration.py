@@ -279,6 +279,20 @@ def test_cli_round_trip_calibrate_then_slam2d(tmp_path, capsys):
     assert metrics["ate_rmse"] < 0.3
 
 
+def test_cli_odometry_bias_switches_the_state_on_with_the_calibrated_prior(tmp_path, capsys):
+    cfg = tmp_path / "bias.toml"
+    assert main(["calibrate", str(EXAMPLE), "--out", str(cfg), "--odometry-bias", "--no-evaluate"]) == 0
+    assert "turn-rate bias prior" in capsys.readouterr().out
+    out = tmp_path / "run"
+    assert main(["slam2d", str(EXAMPLE), "--config", str(cfg), "--filter", "ekf", "--no-figures",
+                 "--out", str(out)]) == 0
+    settings = json.loads((out / "settings.json").read_text())
+    b = calibrate_with_truth(read_log2d(EXAMPLE)).details["turn_rate_bias"]
+    assert settings["turn_rate_bias"] is True
+    np.testing.assert_allclose([settings[f"turn_rate_bias_{k}"] for k in ("mean", "sigma", "density")],
+                               [b["mean"], b["sigma"], b["density"]], rtol=1e-12)
+
+
 def test_cli_likelihood_method_writes_a_config(tmp_path, capsys):
     cfg = tmp_path / "ml.toml"
     assert main(["calibrate", str(EXAMPLE), "--method", "likelihood", "--max-evaluations", "3",
