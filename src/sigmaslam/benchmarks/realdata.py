@@ -17,6 +17,11 @@ The acceptance of the real-data issue, measured in one command:
    (:class:`~sigmaslam.reference.smoother.RobustKernel`), Levenberg-Marquardt from the RSPKF's
    estimate. Its ATE at the same truth times.
 
+With :data:`ODOMETRY_BIAS` the filters also estimate a turn-rate bias b_ω in the vehicle state
+(:class:`~sigmaslam.slam.models2d.BiasedUnicycle`; prior and random walk calibrated on robot 2 by
+:func:`~sigmaslam.eval.calibration.turn_rate_bias`); the smoother keeps the unbiased motion model
+of the a-priori noise. ``bench/realdata/bias_ab.py`` runs one robot with and without it.
+
 Lines checked (the issue's): RSPKF ATE ≤ smoother ATE; JCBB ATE ≤ 1.15 × known-id ATE; NIS inside
 ≥ 90 %; the divergence check silent.
 
