@@ -118,6 +118,22 @@ def fit_plane(points: ArrayLike) -> PlaneFit:
     return fit
 
 
+def _about_first_points(p: Array, keep: NDArray[np.int64], lab: NDArray[np.int64],
+                        n_labels: int) -> tuple[Array, Array]:
+    """Each label's first point ``o_m`` ``(n_labels, 3)`` (zeros for an empty label) and the kept
+    points about it, ``q = p − o_label`` as ``(3, K)``: one contiguous row per coordinate, for
+    ``bincount``. Accumulating moments about ``o_m`` keeps large coordinates from cancelling."""
+    first = np.full(n_labels, -1, dtype=np.int64)
+    first[lab[::-1]] = keep[::-1]  # the last write wins: the first point of each label
+    has = first >= 0
+    origin = np.zeros((n_labels, 3))
+    origin[has] = np.take(p, first[has], axis=0)
+    qT = np.empty((3, len(keep)))
+    for i in range(3):
+        np.subtract(p[:, i][keep], origin[:, i][lab], out=qT[i])
+    return origin, qT
+
+
 def fit_planes_labelled(points: ArrayLike, labels: ArrayLike, n_labels: int) -> PlaneFit:
     """Fit one plane per label ``0..n_labels−1`` of a labelled cloud, all at once.
 
@@ -130,15 +146,7 @@ def fit_planes_labelled(points: ArrayLike, labels: ArrayLike, n_labels: int) -> 
     keep = np.flatnonzero(lab >= 0)
     lab = lab[keep]
     count = np.bincount(lab, minlength=n_labels).astype(float)
-    first = np.full(n_labels, -1, dtype=np.int64)
-    first[lab[::-1]] = keep[::-1]  # the last write wins: the first point of each label
-    has = first >= 0
-    origin = np.zeros((n_labels, 3))
-    origin[has] = np.take(p, first[has], axis=0)
-    # (3, K): one contiguous row per coordinate, for bincount
-    qT = np.empty((3, len(keep)))
-    for i in range(3):
-        np.subtract(p[:, i][keep], origin[:, i][lab], out=qT[i])
+    origin, qT = _about_first_points(p, keep, lab, n_labels)
     total = np.stack([np.bincount(lab, qT[i], minlength=n_labels) for i in range(3)], axis=1)
     second = np.empty((n_labels, 3, 3))
     for i in range(3):
@@ -236,14 +244,7 @@ def fit_planes_weighted(points: ArrayLike, labels: ArrayLike, n_labels: int, sig
     if not np.all(np.isfinite(w)) or np.any(w <= 0):
         raise ParameterError("fit_planes_weighted: every point variance must be positive and finite")
     count = np.bincount(lab, minlength=n_labels).astype(float)
-    first = np.full(n_labels, -1, dtype=np.int64)
-    first[lab[::-1]] = keep[::-1]
-    has = first >= 0
-    origin = np.zeros((n_labels, 3))
-    origin[has] = np.take(p, first[has], axis=0)
-    qT = np.empty((3, len(keep)))
-    for i in range(3):
-        np.subtract(p[:, i][keep], origin[:, i][lab], out=qT[i])
+    origin, qT = _about_first_points(p, keep, lab, n_labels)
     W = np.bincount(lab, w, minlength=n_labels)
     total = np.stack([np.bincount(lab, w * qT[i], minlength=n_labels) for i in range(3)], axis=1)
     second = np.empty((n_labels, 3, 3))
