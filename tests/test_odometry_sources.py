@@ -29,7 +29,6 @@ from sigmaslam.pipeline.controls import (
     ConstantVelocity,
     OdometrySettings,
     apply_odometry_source,
-    control_pose,
     rotation_vector,
 )
 
@@ -175,11 +174,11 @@ def test_constant_velocity_repeats_the_last_motion_scaled_to_the_time_step():
     dT = make_pose(rpy_to_matrix([0.02, 0.01, 0.1]), [0.8, 0.1, 0.0])
     x1 = pose_to_state(state_to_pose(x0) @ dT)
     u, Q = cv.control([x0, x1], [0.0, 0.1], 0.2)
-    np.testing.assert_allclose(control_pose(u), dT, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(state_to_pose(u), dT, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(Q, np.diag(np.square(cv.sigma)))
     u2, _ = cv.control([x0, x1], [0.0, 0.1], 0.3)  # twice the interval: twice the twist
     expected = make_pose(so3_exp(2 * rotation_vector(dT[:3, :3])), 2 * dT[:3, 3])
-    np.testing.assert_allclose(control_pose(u2), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(state_to_pose(u2), expected, rtol=0, atol=1e-12)
     u0, Q0 = cv.control([x0], [0.0], 0.1)
     np.testing.assert_array_equal(u0, np.zeros(6))
     np.testing.assert_array_equal(Q0, np.diag(np.square(cv.first_sigma)))

@@ -86,7 +86,7 @@ def map_row(run_dir: str | Path, folder: str | Path) -> dict:
     mt: MapTruth = map_truth(decisions, info.get("landmark_merges", []), truth, scans, world, n_landmarks,
                              regions=regions)
     pos = metrics["position_error"]
-    odo = metrics.get("odometry_position_error", metrics.get("odometry", {}).get("position_error", {}))
+    odo = metrics.get("odometry_position_error", {})
     row = {"filter": info.get("filter"), "mean": pos["mean"], "max": pos["max"],
            "odometry_mean": odo.get("mean"), "odometry_max": odo.get("max"),
            "oracle_mean": None, "oracle_max": None, "ratio_max": None, "truth": mt}

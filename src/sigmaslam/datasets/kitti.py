@@ -38,7 +38,7 @@ from .range_image import SpinningLidar, organize_scan
 from .scan import Scan
 from .stamps import order_by_name_time
 from .text import read_numeric_table, read_text
-from .trajectory import kitti_rows_to_poses, scan_ground_truth
+from .trajectory import read_kitti, scan_ground_truth
 
 Array = NDArray[np.float64]
 
@@ -208,7 +208,7 @@ class KittiDataset(ScanDataset):
         """``(N, 4, 4)`` true Velodyne poses (``Tr⁻¹ · T_cam · Tr``), or ``None`` without poses."""
         if self._poses_path is None:
             return None
-        camera = kitti_rows_to_poses(read_numeric_table(self._poses_path, {12}, header=False))
+        camera = read_kitti(self._poses_path)
         numbers = np.asarray(self.numbers)
         if camera.shape[0] != numbers.size and numbers.size and camera.shape[0] > numbers.max():
             camera = camera[numbers]  # a part of the sequence: row k is scan k

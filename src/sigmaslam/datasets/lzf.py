@@ -125,7 +125,7 @@ def _compiled_decoder():
         return None
     if not _compiled_loop:
         _compiled_loop.append(compiled.jit(_decode_loop))
-    return _compiled_loop[0] if compiled.AVAILABLE else None
+    return _compiled_loop[0]
 
 
 def lzf_decompress(data: bytes, size: int) -> bytes:

@@ -204,6 +204,11 @@ def _pick(path: Path, kind: str, candidates: list[str], given: str | None, optio
     return candidates[0] if candidates else None
 
 
+
+def _seconds(stamps_ns):
+    """Stamps in integer nanoseconds as float seconds (whole seconds exact, nanoseconds rounded once)."""
+    return (stamps_ns // 1_000_000_000).astype(float) + (stamps_ns % 1_000_000_000) / 1e9
+
 class RosbagDataset(ScanDataset):
     """The ``PointCloud2`` scans of a ROS 1 bag, ROS 2 bag or MCAP file, one :class:`Scan` at a time.
 
@@ -410,14 +415,14 @@ class RosbagDataset(ScanDataset):
             extra["intensity"] = fields["intensity"].reshape(-1)[keep]
         scan = Scan(index=self.numbers[i], points=xyz[keep], odometry_pose=self._poses[i].copy(),
                     grid_shape=(int(msg.height), int(msg.width)) if organized else None,
-                    valid=keep if organized else None, timestamp=float(self.timestamps[i]),
+                    valid=keep if organized else None, timestamp=float(_seconds(self._stamps[i])),
                     source=where, extra=extra)
         return scan if self.lidar is None else organize_scan(scan, self.lidar)
 
     @property
     def timestamps(self) -> Array:
         """``(N,)`` header stamps of the scans in seconds (whole seconds exact, nanoseconds rounded once)."""
-        return (self._stamps // 1_000_000_000).astype(float) + (self._stamps % 1_000_000_000) / 1e9
+        return _seconds(self._stamps)
 
     @property
     def stamps_ns(self) -> NDArray[np.int64]:

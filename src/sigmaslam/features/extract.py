@@ -813,13 +813,14 @@ def segment_features(
     )
     order = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
-    if params.range_noise is None:
-        sigma2 = normal_noise_variance(fits)
-    else:
-        sigma2 = noise.of_segments(labels, fits.normal) ** 2
-    cov = plane_covariance(fits, sigma2)
     normal, offset, scale = fits.normal, fits.d, np.full(n_labels, np.nan)
-    if sensor is not None:
+    if sensor is None:
+        if params.range_noise is None:
+            sigma2 = normal_noise_variance(fits)
+        else:
+            sigma2 = noise.of_segments(labels, fits.normal) ** 2
+        cov = plane_covariance(fits, sigma2)
+    else:
         sigma2 = _point_variances(points, labels, fits, sensor)
         if weighted:
             w = fit_planes_weighted(points, labels, len(fits), sigma2, flatness_probability)

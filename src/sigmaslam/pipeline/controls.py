@@ -27,12 +27,12 @@ from numpy.typing import NDArray
 
 from ..datasets.odometry_sources import WithOdometry, kiss_icp_poses, poses_from_file
 from ..errors import InputError, ParameterError
-from ..geometry import matrix_to_rpy, relative_pose, rpy_to_matrix, so3_exp, state_to_pose
+from ..geometry import matrix_to_rpy, relative_pose, so3_exp, state_to_pose
 
 Array = NDArray[np.float64]
 
 __all__ = ["CONSTANT_VELOCITY_SIGMA", "ODOMETRY_SOURCES", "ConstantVelocity", "OdometrySettings",
-           "apply_odometry_source", "control_pose", "rotation_vector"]
+           "apply_odometry_source", "rotation_vector"]
 
 #: per-scan σ of the change of velocity [δx δy δz] (m), [δα δβ δγ] (rad): the per-component maximum
 #: over campus, urban and hall of the RMS change of the true increment (seed 1000), rounded up to two
@@ -99,14 +99,6 @@ class ConstantVelocity:
         t = r * dT[:3, 3]
         R = dT[:3, :3] if r == 1.0 else so3_exp(r * rotation_vector(dT[:3, :3]))
         return np.concatenate([t, matrix_to_rpy(R)]), self.Q
-
-
-def control_pose(u: Array) -> Array:
-    """The 4×4 increment of a control ``u = [δx δy δz δα δβ δγ]`` (``ΔR = Rz(δγ)Ry(δβ)Rx(δα)``)."""
-    T = np.eye(4)
-    T[:3, :3] = rpy_to_matrix(np.asarray(u, dtype=float)[3:])
-    T[:3, 3] = np.asarray(u, dtype=float)[:3]
-    return T
 
 
 #: the named odometry sources of ``odometry.source`` (anything else is a trajectory file)

@@ -108,16 +108,20 @@ class RerunLogger:
             gt = np.asarray(ground_truth, dtype=float)
             self.rec.log("world/truth", rr.LineStrips3D([gt[:, :3, 3]], colors=[[255, 140, 0]]), static=True)
 
+    def _set_time(self, sequence: str, k: int, t: float) -> None:
+        """Put the recording at step ``k`` of the timeline ``sequence`` and at ``t`` seconds of ``time``."""
+        if hasattr(self.rec, "set_time"):
+            self.rec.set_time(sequence, sequence=k)
+            self.rec.set_time("time", duration=t)
+        else:  # rerun-sdk < 0.23
+            self.rec.set_time_sequence(sequence, k)
+            self.rec.set_time_seconds("time", t)
+
     def __call__(self, item: ScanPlanes, record, slam) -> None:
         """Log one step: ``item`` the scan's planes, ``record`` its StepRecord, ``slam`` the filter."""
         rr, rec = self.rr, self.rec
         name = slam.settings.filter
-        if hasattr(rec, "set_time"):
-            rec.set_time("scan", sequence=int(item.index))
-            rec.set_time("time", duration=float(item.timestamp))
-        else:  # rerun-sdk < 0.23
-            rec.set_time_sequence("scan", int(item.index))
-            rec.set_time_seconds("time", float(item.timestamp))
+        self._set_time("scan", int(item.index), float(item.timestamp))
         pose = state_to_pose(np.asarray(record.x_vehicle, dtype=float))
         base = f"world/{name}"
         rec.log(f"{base}/vehicle", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))

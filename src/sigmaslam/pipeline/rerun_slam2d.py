@@ -75,12 +75,7 @@ class Slam2DRerunLogger(RerunLogger):
     def __call__(self, k: int, t: float, state: SlamState) -> None:
         """Log time stamp ``k`` (time ``t``) of the run from the filter's ``state``."""
         rr, rec = self.rr, self.rec
-        if hasattr(rec, "set_time"):
-            rec.set_time("step", sequence=int(k))
-            rec.set_time("time", duration=float(t))
-        else:  # rerun-sdk < 0.23
-            rec.set_time_sequence("step", int(k))
-            rec.set_time_seconds("time", float(t))
+        self._set_time("step", int(k), float(t))
         x = np.asarray(state.x, dtype=float)
         P = np.asarray(state.P, dtype=float)
         pose = x[:3]

@@ -29,7 +29,7 @@ from ..features.extract import PlaneExtractor
 from ..geometry import state_to_pose
 from ..slam.plane_map import PlaneMap
 from ..slam.planes import odometry_increment
-from .controls import ConstantVelocity, control_pose
+from .controls import ConstantVelocity
 from .metrics import planar_metrics
 from .planar import PlanarSlam, SlamSettings, StepRecord
 from .scans import ScanPlanes, scan_planes
@@ -261,7 +261,7 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
         else:  # the controls chained: what the filter was told the motion was
             u, Q = motion_prior.control([r.x_vehicle for r in records[-2:]], [r[1] for r in rows[-2:]],
                                         item.timestamp)
-            odometry_pose = rows[-1][2] @ control_pose(u)
+            odometry_pose = rows[-1][2] @ state_to_pose(u)
         prev_pose = item.odometry_pose
         rec = slam.step(u, item.planes, item.index, Q=Q)
         rec.timings["extract"] = item.extract_seconds

@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ParameterError
+from ..geometry import wrap_angle
 from ..quantiles import chi2  # scipy.stats costs ~0.45 s of CPU to import; the same quantiles
 from .association import Association
 from .observations import Measurements
@@ -195,7 +196,7 @@ class DoNoHarm:
             return
         dx = state.x[:nv] - x0
         angles = list(getattr(motion, "angle_indices", ()))
-        dx[angles] = (dx[angles] + np.pi) % (2.0 * np.pi) - np.pi
+        dx[angles] = wrap_angle(dx[angles])
         LU = L @ Uw
         x = x0 + dx - LU @ (Uw.T @ np.linalg.solve(L, dx))
         normalize = getattr(motion, "normalize", None)
