@@ -248,9 +248,13 @@ def distance_variances(seq, name, settings, landmarks) -> np.ndarray:
         x, P = slam.state.x, slam.state.P
         row = []
         for lid in landmarks:
-            idx = np.r_[0:3, np.arange(slam.state.dim)[slam.state.landmark_slice(lid)]]
-            m = x[slam.state.landmark_slice(lid)]
-            J = np.concatenate([m[:3], x[:3], [1.0]])
+            tangent = slam.state.landmark_tangent_slice(lid)
+            idx = np.r_[0:3, np.arange(slam.state.tangent_dim)[tangent]]
+            m = slam.state.landmark(lid)
+            dm = x[:3]  # ∂(n_Wᵀp + d_W)/∂n_W on the vector plane ...
+            if slam.engine.on_manifold:  # ... through n_W = Exp_n̂(B δ_ab) on S² × R
+                dm = x[:3] @ slam.engine.landmark_manifold.basis(m)
+            J = np.concatenate([m[:3], dm, [1.0]])
             row.append(J @ P[np.ix_(idx, idx)] @ J)
         out.append(row)
     return np.array(out)

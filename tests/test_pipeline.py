@@ -32,12 +32,21 @@ def test_every_filter_beats_odometry_by_a_clear_margin(loop, name):
     assert np.allclose(r.poses[0], seq[0].odometry_pose, atol=1e-9)  # starts at the first .pose
 
 
+def _assert_plane_covariance(plane, cov):
+    """The 4×4 ``[n, d]`` covariance of a plane on S² × R: rank 3, positive on the tangent space and
+    null along the radial direction ``[n, 0]`` (to round-off: 16·ε·‖cov‖)."""
+    lam = np.linalg.eigvalsh(cov)
+    tol = 16 * np.finfo(float).eps * lam[-1]
+    assert lam[0] >= -tol and lam[1] > tol
+    assert np.linalg.norm(cov @ np.r_[plane[:3], 0.0]) <= tol
+
+
 def test_unit_norm_kept_and_covariance_positive_definite(loop):
     seq, truth = loop
     r = run_planar_slam(seq[:15], "rspkf", ground_truth=truth[:15])
     for plane, cov in r.landmarks.values():
         assert np.isclose(np.linalg.norm(plane[:3]), 1.0, atol=1e-12)
-        np.linalg.cholesky(cov)
+        _assert_plane_covariance(plane, cov)
     kinds = {d["kind"] for d in r.decisions}
     assert "match" in kinds and "new" in kinds
 

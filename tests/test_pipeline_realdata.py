@@ -37,9 +37,10 @@ def test_all_four_filters_run_on_the_real_scans():
         assert np.abs(r.poses[:, :3, 3] - odo[:, :3, 3]).max() < 0.3
         matched = {d["scan"] for d in r.decisions if d["kind"] == "match"}
         assert matched == {1, 2}  # planes of the first scan are found again in the next two
-        for plane, cov in r.landmarks.values():
+        for plane, cov in r.landmarks.values():  # on S² × R: rank 3, null along [n, 0]
             assert np.isclose(np.linalg.norm(plane[:3]), 1.0)
-            assert np.all(np.linalg.eigvalsh(cov) > 0)
+            lam = np.linalg.eigvalsh(cov)
+            assert lam[0] >= -16 * np.finfo(float).eps * lam[-1] and lam[1] > 0
 
 
 def test_cli_run_with_all_filters_writes_the_comparison(tmp_path):

@@ -20,13 +20,18 @@ from sigmaslam.filter import CovarianceHealth, augment, predict, update
 from sigmaslam.gaussian import RULE_NAMES, make_rule
 from sigmaslam.geometry import matrix_to_rpy, rpy_to_matrix, wrap_angle
 from sigmaslam.slam.engine import SlamEngine
+from sigmaslam.slam.manifolds import RotationTranslation
 from sigmaslam.slam.models2d import Bicycle, RangeBearing, RangeBearingInverse
 from sigmaslam.slam.planes import (
     AdditiveEulerMotion,
+    ManifoldMotion,
+    ManifoldPlaneAugmentation,
+    ManifoldPlaneObservation,
     PlaneAugmentation,
     PlaneObservation,
     SE3Motion,
     plane_measurement_noise,
+    vehicle_rpy_state,
 )
 from sigmaslam.slam.state import SlamState
 
@@ -272,13 +277,20 @@ def _random_planes(rng: np.random.Generator, count: int) -> np.ndarray:
     return np.column_stack([n, rng.uniform(-20, 20, count)])
 
 
-def _planes_run(rule_name: str, motion, steps: int, seed: int) -> tuple[Tally, CovarianceHealth]:
+def _planes_run(rule_name: str, motion, steps: int, seed: int, lock: float = 1e-7
+                ) -> tuple[Tally, CovarianceHealth]:
+    """``lock``: how close to pitch ±90° the pose is swung every tenth step (0: exactly, which only
+    the manifold formulation represents; the vector ones stay 1e-7 rad away)."""
     rng = np.random.default_rng(seed)
     rule = make_rule(rule_name, rng=np.random.default_rng(seed + 1))
-    obs = PlaneObservation()
-    engine = SlamEngine(rule, motion, obs, PlaneAugmentation(), mode="partial")
+    manifold = isinstance(motion, ManifoldMotion)
+    obs = ManifoldPlaneObservation() if manifold else PlaneObservation()
+    engine = SlamEngine(rule, motion, obs, ManifoldPlaneAugmentation() if manifold else PlaneAugmentation(),
+                        mode="partial")
     half = math.pi / 2
-    x0 = np.array([0.0, 0.0, 0.0, math.pi - 1e-12, half - 1e-7, -math.pi + 1e-12])  # gimbal lock
+    x0 = np.array([0.0, 0.0, 0.0, math.pi - 1e-12, half - lock, -math.pi + 1e-12])  # gimbal lock
+    if manifold:
+        x0 = RotationTranslation.from_rpy_state(x0)
     state = SlamState.initial(x0, ill_conditioned(rng, 6, 1e12, scale=1e-2))
     world = _random_planes(rng, 10)
     tally = Tally()
@@ -287,17 +299,17 @@ def _planes_run(rule_name: str, motion, steps: int, seed: int) -> tuple[Tally, C
                  np.diag([1e-12] * 6)]
     for k in range(steps):
         u = np.concatenate([rng.normal(0, 0.5, 3), rng.normal(0, 0.05, 3)])
-        if k % 10 == 0:  # swing the pitch back to within 1e-7 rad of ±90°
-            rpy = state.vehicle[3:6].copy()
-            target = np.array([rpy[0], math.copysign(half - 1e-7, rpy[1]), rpy[2]])
-            if isinstance(motion, SE3Motion):  # R_k = R_{k-1} ΔR  →  ΔR = R_{k-1}ᵀ R_target
+        if k % 10 == 0:  # swing the pitch back to within `lock` rad of ±90°
+            rpy = vehicle_rpy_state(state.vehicle)[3:6].copy()
+            target = np.array([rpy[0], math.copysign(half - lock, rpy[1]), rpy[2]])
+            if isinstance(motion, SE3Motion | ManifoldMotion):  # R_k = R_{k-1} ΔR → ΔR = R_{k-1}ᵀ R_target
                 u[3:6] = matrix_to_rpy(rpy_to_matrix(rpy).T @ rpy_to_matrix(target))
             else:  # eq 30 adds the angles
                 u[3:6] = target - rpy
         engine.predict(state, u, Q_choices[k % 3])
         tally.check(state.x, state.P, f"{rule_name} predict #{k}")
         if k % 10 == 0:
-            assert abs(abs(state.vehicle[4]) - half) < 0.05
+            assert abs(abs(vehicle_rpy_state(state.vehicle)[4]) - half) < 0.05
         ids = state.landmark_ids
         if ids:
             seen = [ids[i] for i in rng.choice(len(ids), size=min(3, len(ids)), replace=False)]
@@ -336,6 +348,16 @@ def test_stress_planes_pitch_near_90(rule_name):
     print(f"[stress] planes-se3/{rule_name}: largest |‖n‖ − 1| of the landmarks not updated "
           f"{tally.norm_drift:.1e}")
     assert tally.steps > 600
+
+
+@pytest.mark.parametrize("rule_name", RULE_NAMES)
+def test_stress_planes_manifold_exact_gimbal_lock(rule_name):
+    """The manifold formulation (the default) with the pitch swung to exactly ±90° every tenth step;
+    the landmark blocks are 3×3 on S² × R (no radial floor, no renormalization)."""
+    tally, health = _planes_run(rule_name, ManifoldMotion(), steps=300, seed=23, lock=0.0)
+    _report(f"planes-manifold/{rule_name}", tally, health)
+    assert tally.steps > 600
+    assert health.by_operation.get("predict", 0) == 0
 
 
 @pytest.mark.slow

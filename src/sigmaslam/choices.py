@@ -12,7 +12,7 @@ MODES = ("partial", "full")
 #: point-landmark data association: the dataset's ids, gated nearest neighbour, JCBB
 ASSOCIATIONS = ("known", "nn", "jcbb")
 #: the planar vehicle motion models: exact SE(3) composition, the paper's additive Euler (eq 30)
-MOTIONS = ("se3", "euler")
+MOTIONS = ("manifold", "se3", "euler")
 #: the M-estimation losses of a robust measurement update (``filter.RobustLoss``)
 ROBUST_KINDS = ("huber", "student_t")
 #: the alignment of an estimated trajectory to the truth before its APE: none, rigid, with scale

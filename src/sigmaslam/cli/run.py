@@ -111,8 +111,9 @@ def filter_list(text: str) -> list[str]:
               help="Several filters on the same planes: 'all' or a comma list (e.g. ukf,rspkf).")
 @click.option("--mode", type=click.Choice(MODES), default="partial", show_default=True,
               help="partial: rule on vehicle + observed landmarks (O(n²)); full: on the whole state.")
-@click.option("--motion", type=click.Choice(MOTIONS), default="se3", show_default=True,
-              help="Motion model: exact SE(3) composition or the paper's additive Euler (eq 30).")
+@click.option("--motion", type=click.Choice(MOTIONS), default="manifold", show_default=True,
+              help="Formulation: manifold (pose on SO(3)×R³, planes on S²×R, tangent covariances), se3 "
+                   "(exact composition on roll/pitch/yaw, 4-D planes) or euler (the paper's eq 30).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Result folder (replaced atomically at the end); required unless --dump-config.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,

@@ -288,6 +288,30 @@ def nees(x_est: ArrayLike, x_true: ArrayLike, P: ArrayLike, angle_indices: Seque
     return _quadratic_form(e, np.asarray(P, dtype=float), singular)
 
 
+def pose_tangent_error(x_est: ArrayLike, x_true: ArrayLike) -> Array:
+    """``x ⊟ x̂`` on SO(3) × R³ for 6-DoF states ``[p, α, β, γ]`` ``(..., 6)``: ``[p − p̂, Log(R̂ᵀ R)]``,
+    the error in the tangent space of the filter's manifold formulation (``R = R̂ Exp(δθ)``,
+    :class:`~sigmaslam.slam.manifolds.RotationTranslation`); ``‖Log(R̂ᵀ R)‖`` is the rotation error angle."""
+    from ..geometry import matrix_to_quaternion, rpy_to_matrix
+    from ..slam.manifolds import quaternion_log
+
+    x_est = np.asarray(x_est, dtype=float)
+    x_true = np.asarray(x_true, dtype=float)
+    R_err = np.swapaxes(rpy_to_matrix(x_est[..., 3:6]), -1, -2) @ rpy_to_matrix(x_true[..., 3:6])
+    w = quaternion_log(matrix_to_quaternion(R_err))
+    return np.concatenate([x_true[..., :3] - x_est[..., :3], w], axis=-1)
+
+
+def pose_nees(x_est: ArrayLike, x_true: ArrayLike, P: ArrayLike, tangent: bool,
+              singular: str = "raise") -> Array:
+    """NEES of 6-DoF poses ``[p, α, β, γ]``: with ``tangent`` the covariance is on the tangent space
+    (``ε = eᵀ P⁻¹ e``, ``e`` of :func:`pose_tangent_error`), else on the roll/pitch/yaw vector
+    (:func:`nees` with the angles wrapped)."""
+    if tangent:
+        return _quadratic_form(pose_tangent_error(x_est, x_true), np.asarray(P, dtype=float), singular)
+    return nees(x_est, x_true, P, angle_indices=(3, 4, 5), singular=singular)
+
+
 def nis(innovation: ArrayLike, S: ArrayLike, singular: str = "raise") -> Array:
     """Normalized innovation squared νᵀ S⁻¹ ν of innovations ``(..., k)`` with covariances ``(..., k, k)``.
 

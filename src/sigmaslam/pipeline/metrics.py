@@ -4,7 +4,9 @@ Per scan k: position error norm ``‖p̂_k − p_k‖`` and rotation error norm 
 Figs 6-7), for the filter and for the odometry-only baseline (the ``.pose`` estimates); their mean,
 max and RMSE; APE, by default without alignment (the estimate is in the dataset's frame), or after
 an SE(3) / Sim(3) Umeyama fit (``align``, recorded under ``alignment``), and RPE over one scan;
-the NEES of the 6-DoF vehicle state ``[p, α, β, γ]`` (angles wrapped) against χ²(6); the per-scan
+the NEES of the 6-DoF vehicle pose against χ²(6) — on the tangent space, ``e = [p − p̂, Log(R̂ᵀR)]``,
+for the manifold formulation (the default), on ``[p, α, β, γ]`` with the angles wrapped for the
+vector ones (``se3``, ``euler``); the per-scan
 odometry error ``u_odometry − u_true`` (Fig. 3); per-scan timings.
 """
 
@@ -19,8 +21,8 @@ from ..eval.metrics import (
     PoseError,
     absolute_pose_error,
     error_statistics,
-    nees,
     nees_summary,
+    pose_nees,
     position_error_norm,
     relative_pose_error,
     rotation_error_norm,
@@ -82,7 +84,8 @@ def planar_metrics(result, align: str | None = None) -> dict:
     op, orot = error_norms(result.odometry, truth)
     x_true = pose_to_state(truth)
     try:
-        eps = nees(result.x_vehicle, x_true, result.P_vehicle, angle_indices=(3, 4, 5))
+        eps = pose_nees(result.x_vehicle, x_true, result.P_vehicle,
+                        tangent=result.settings.get("motion") == "manifold")
     except Exception:  # a covariance that is not PD: report NaN rather than fail the run
         eps = np.full(len(ep), np.nan)
     out = {

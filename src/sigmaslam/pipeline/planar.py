@@ -29,14 +29,13 @@ from numpy.typing import NDArray
 from .. import compiled
 from ..errors import ParameterError
 from ..gaussian import RULE_NAMES, make_rule
-from ..geometry import pose_to_state
 from ..slam.degenerate import DoNoHarm
 from ..slam.engine import MODES, SlamEngine
 from ..slam.observations import Control, Measurements
 from ..slam.plane_association import AssociationSettings, PlaneGating
 from ..slam.plane_map import PlaneMap
 from ..slam.plane_merging import PlaneLandmarkMap, PlaneMerging
-from ..slam.planes import PlaneAugmentation, PlaneObservation, make_motion, plane_measurements
+from ..slam.planes import initial_vehicle_mean, make_plane_models, plane_measurements, vehicle_rpy_state
 from ..slam.state import SlamState
 from ..slam.step import SlamStep, SlipRecovery, StepOutcome, time_stages
 from .constraints import ScanConstraints, plane_constraints
@@ -107,7 +106,9 @@ class SlamSettings:
     Attributes:
         filter: the moment-matching rule: ``ekf``, ``ukf``, ``ckf`` or ``rspkf``.
         mode: ``partial`` (rule on the vehicle + observed landmarks, O(n²)) or ``full``.
-        motion: ``se3`` (exact composition, default) or ``euler`` (the paper's eq 30).
+        motion: the formulation: ``manifold`` (default: the pose on SO(3) × R³ and the planes on
+            S² × R, covariances on their tangent spaces), ``se3`` (exact composition on the
+            roll/pitch/yaw vector, 4-D planes) or ``euler`` (the paper's eq 30, 4-D planes).
         seed: seed of the stochastic rule's generator.
         n_max, n_min, eps: the stochastic rule's iterations: exactly ``n_max`` (10, as in the paper)
             unless ``n_min`` and ``eps`` (the authors' adaptive stopping, 5 and 5e-3) are given.
@@ -124,7 +125,7 @@ class SlamSettings:
 
     filter: str = "rspkf"
     mode: str = "partial"
-    motion: str = "se3"
+    motion: str = "manifold"
     seed: int = 0
     n_max: int = 10
     n_min: int | None = None
@@ -194,9 +195,9 @@ class PlanarSlam:
     def __init__(self, settings: SlamSettings, initial_pose: Array):
         self.settings = settings
         self.map = PlaneMap()
-        observation = PlaneObservation()
-        engine = SlamEngine(make_rule_for(settings), make_motion(settings.motion), observation,
-                            PlaneAugmentation(), mode=settings.mode, sequential=settings.sequential)
+        motion, observation, augmentation = make_plane_models(settings.motion)
+        engine = SlamEngine(make_rule_for(settings), motion, observation, augmentation, mode=settings.mode,
+                            sequential=settings.sequential)
         noise = settings.noise
         self.stage_seconds: dict[str, float] = {}
         associator = PlaneGating(observation, self.map, settings.association, settings.sensor_range)
@@ -212,7 +213,7 @@ class PlanarSlam:
         self.slam_step = time_stages(step, self.stage_seconds)
         sp, sa = noise.initial_sigma
         P0 = np.diag([sp**2] * 3 + [sa**2] * 3)
-        self.state = SlamState.initial(pose_to_state(initial_pose), P0)
+        self.state = SlamState.initial(initial_vehicle_mean(motion, initial_pose), P0)
 
     @property
     def engine(self) -> SlamEngine:
@@ -239,9 +240,9 @@ class PlanarSlam:
                    "associate": st.get("predict_observations", 0.0) + st.get("associate", 0.0),
                    "update": st.get("update", 0.0),
                    "augment": st.get("augment", 0.0) + st.get("manage_map", 0.0), "filter": total}
-        nv = self.state.vehicle_size
         constraints = self.constraints(outcome, scan_index, anchor=odometry is None)
-        return StepRecord(scan_index, self.state.x[:nv].copy(), self.state.P[:nv, :nv].copy(),
+        xv = vehicle_rpy_state(self.state.vehicle).copy()
+        return StepRecord(scan_index, xv, self.state.vehicle_cov.copy(),
                           len(planes), len(outcome.association.matches), len(outcome.new_ids),
                           len(self.state.landmark_ids), self.decisions(outcome, z, R, planes), timings,
                           constraints, outcome.nis, outcome.nis_dof, outcome.map_events)
@@ -267,15 +268,19 @@ class PlanarSlam:
         merged = {e["merged"]: e["landmark"] for e in outcome.map_events if e.get("kind") == "merge"}
         ids = [merged.get(lid, lid) for _, lid in outcome.association.matches]  # a match merged away
         normals = np.array([self.state.x[self.state.landmark_slice(lid)][:3] for lid in ids]).reshape(-1, 3)
-        nv = self.state.vehicle_size
-        posterior = self.state.P[:nv, :nv]
+        posterior = self.state.vehicle_cov
         prior = posterior if outcome.vehicle_prior is None else outcome.vehicle_prior  # None: no update
         return plane_constraints(scan, normals, prior, posterior, anchor=anchor)
 
     def landmarks(self) -> dict[int, tuple[Array, Array]]:
-        """Every landmark's plane ``[n_W, d_W]`` and its 4×4 covariance."""
+        """Every landmark's plane ``[n_W, d_W]`` and its 4×4 covariance (on S² × R the tangent
+        covariance ``P_t`` in the ambient coordinates, ``T P_t Tᵀ`` with ``T = ∂(m ⊞ δ)/∂δ``: rank 3)."""
+        manifold = self.engine.landmark_manifold if self.engine.on_manifold else None
         out = {}
         for lid in self.state.landmark_ids:
-            sl = self.state.landmark_slice(lid)
-            out[lid] = (self.state.x[sl].copy(), self.state.P[sl, sl].copy())
+            m, C = self.state.landmark(lid).copy(), self.state.landmark_cov(lid).copy()
+            if manifold is not None:
+                T = manifold.embedding(m)
+                C = T @ C @ T.T
+            out[lid] = (m, C)
         return out

@@ -101,10 +101,12 @@ class DoNoHarm:
         self.information_ratio = float(information_ratio)
         self.gate_probability = float(gate_probability)
         self.last_weak = 0  # weak directions left out by the last update (for records and tests)
+        self.engine = None  # set by :meth:`wrap`: the step's engine (its Jacobians and manifolds)
 
     def wrap(self, step, update: Callable) -> Callable:
         """``update(state, association, measurements)`` of ``step`` with the screening and projection."""
-        motion = step.engine.motion
+        engine = step.engine
+        self.engine = engine
 
         def guarded(state: SlamState, association: Association, measurements: Measurements | None):
             self.last_weak = 0
@@ -115,12 +117,11 @@ class DoNoHarm:
             self.screen(state, association, measurements)
             if not association.matches:
                 return update(state, association, measurements)
-            nv = state.vehicle_size
             *_, P0, info = self._linearized(state, association, measurements)
-            x0, P0 = state.x[:nv].copy(), P0.copy()
+            x0, P0 = state.vehicle.copy(), P0.copy()
             records = update(state, association, measurements)
             if records:
-                self.project(state, x0, P0, info, motion)
+                self.project(state, x0, P0, info, engine)
             return records
 
         return guarded
@@ -133,11 +134,14 @@ class DoNoHarm:
         ids = [lid for _, lid in matches]
         z, R = measurements.select([i for i, _ in matches])
         m, k = len(ids), z.shape[-1]
-        nv = state.vehicle_size
-        xv = state.x[:nv]
-        xm = np.array([state.x[state.landmark_slice(lid)] for lid in ids])
-        Hv, Hm = self.observation.jacobian(xv, xm)
-        nm = xm.shape[-1]
+        nv = state.vehicle_tangent_size
+        xv = state.vehicle
+        xm = np.array([state.landmark(lid) for lid in ids])
+        if self.engine is not None:  # the engine's Jacobians: tangent ones on manifolds
+            _, Hv, Hm = self.engine.observation_jacobians(xv, xm)
+        else:
+            Hv, Hm = self.observation.jacobian(xv, xm)
+        nm = Hm.shape[-1]
         H = np.zeros((m * k, nv + m * nm))
         H[:, :nv] = Hv.reshape(m * k, nv)
         for j in range(m):  # the block-diagonal landmark part (m small: one scan's matches)
@@ -185,23 +189,30 @@ class DoNoHarm:
             dropped.append(i)
         return dropped
 
-    def project(self, state: SlamState, x0: Array, P0: Array, information: Array, motion) -> None:
+    def project(self, state: SlamState, x0: Array, P0: Array, information: Array, engine) -> None:
         """Undo the update's pose correction along the weak directions of ``information`` and add back
         the variance the update took off there (``P'_vv = P⁺_vv + L U_w (U_wᵀ Ĝ U_w) U_wᵀ Lᵀ``, Ĝ the
-        whitened reduction); see the module docstring."""
-        nv = state.vehicle_size
+        whitened reduction); see the module docstring. On a manifold the correction is the tangent
+        vector ``x_v⁺ ⊟ x_v⁻`` and the projected one is retracted from ``x_v⁻``."""
+        nv, nvt = state.vehicle_size, state.vehicle_tangent_size
         L, Uw, _ = weak_directions(P0, information, self.information_ratio)
         self.last_weak = int(Uw.shape[1])
         if not self.last_weak:
             return
-        dx = state.x[:nv] - x0
-        angles = list(getattr(motion, "angle_indices", ()))
-        dx[angles] = wrap_angle(dx[angles])
         LU = L @ Uw
-        x = x0 + dx - LU @ (Uw.T @ np.linalg.solve(L, dx))
-        normalize = getattr(motion, "normalize", None)
-        state.x[:nv] = normalize(x) if normalize is not None else x
-        G = P0 - state.P[:nv, :nv]
+        manifold = engine.vehicle_manifold if engine.on_manifold else None
+        if manifold is not None:
+            dx = manifold.local(state.vehicle, x0)
+            state.x[:nv] = manifold.retract(x0, dx - LU @ (Uw.T @ np.linalg.solve(L, dx)))
+        else:
+            motion = engine.motion
+            dx = state.x[:nv] - x0
+            angles = list(getattr(motion, "angle_indices", ()))
+            dx[angles] = wrap_angle(dx[angles])
+            x = x0 + dx - LU @ (Uw.T @ np.linalg.solve(L, dx))
+            normalize = getattr(motion, "normalize", None)
+            state.x[:nv] = normalize(x) if normalize is not None else x
+        G = P0 - state.P[:nvt, :nvt]
         Gw = np.linalg.solve(L, np.linalg.solve(L, G).T).T       # L⁻¹ G L⁻ᵀ
-        Pvv = state.P[:nv, :nv] + LU @ (Uw.T @ Gw @ Uw) @ LU.T
-        state.P[:nv, :nv] = 0.5 * (Pvv + Pvv.T)
+        Pvv = state.P[:nvt, :nvt] + LU @ (Uw.T @ Gw @ Uw) @ LU.T
+        state.P[:nvt, :nvt] = 0.5 * (Pvv + Pvv.T)

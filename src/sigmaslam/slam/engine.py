@@ -16,6 +16,28 @@ Two modes:
   comparison.
 
 Models are called on stacked points (leading axes); see docs/architecture.md, "Models".
+
+**Blocks on manifolds.** A motion model with a ``manifold`` attribute (the vehicle's, e.g.
+:class:`~sigmaslam.slam.manifolds.RotationTranslation`) and an observation model with
+``landmark_manifold`` and ``measurement_manifold`` (e.g. :class:`~sigmaslam.slam.manifolds.OrientedPlane`)
+put the state on a product of manifolds: every mean is a point (``x̂``, stored in its own numbers),
+every covariance lives in the tangent space at it. Each operation then runs the rule on the tangent
+coordinates of the chart at the current means — the state's tangent vector ``δ`` has mean 0 and
+covariance ``P`` — with the model composed with the charts (the UKF on manifolds of Brossard, Barrau &
+Bonnabel 2020; for the linearization rule the same composition gives the Jacobians of the group):
+
+* prediction: ``f̃(δ_v, u) = f(x̂_v ⊞ δ_v, u) ⊟ f(x̂_v, ū)``; the new mean is ``f(x̂_v, ū) ⊞ E[f̃]``;
+* update: ``h̃(δ_s) = h(x̂_s ⊞ δ_s) ⊟ ẑ₀`` with ``ẑ₀ = h(x̂_s)``, the measurement ``z ⊟ ẑ₀`` and its
+  noise in the same chart; every block's mean is then retracted by its part of ``K ν``;
+* augmentation: ``g̃(δ_v, e) = g(x̂_v ⊞ δ_v, z ⊞ e) ⊟ g(x̂_v, z)``, ``e ~ N(0, R)`` in the tangent
+  space at ``z``.
+
+After a mean moves by ``δ̂`` its covariance is carried to the tangent space at the new mean
+(``P ← J P Jᵀ`` with ``J = ∂(x̂ ⊞ (δ̂ + ε) ⊟ x̂ ⊞ δ̂)/∂ε``; the vehicle's ``blockdiag(I, J_r(δθ̂))``), for
+the vehicle and the blocks an update observed, and for every landmark whose tangent basis changed;
+for the others ``J = I + O(‖δ̂‖)`` with ``δ̂`` a regression correction, a second-order effect that is
+left out (as the UKF on manifolds leaves it out everywhere). No constraint needs restoring: a
+retraction stays on the manifold.
 """
 
 from __future__ import annotations
@@ -113,6 +135,16 @@ class SlamEngine:
         self.robust = robust
         self.vehicle_residual = angle_residual(getattr(motion, "angle_indices", ()))
         self.measurement_residual = getattr(observation, "residual", None)
+        self.vehicle_manifold = getattr(motion, "manifold", None)
+        self.landmark_manifold = getattr(observation, "landmark_manifold", None)
+        self.measurement_manifold = getattr(observation, "measurement_manifold", None)
+        manifolds = (self.vehicle_manifold, self.landmark_manifold, self.measurement_manifold)
+        #: whether the state has blocks on manifolds (the chart path of the module docstring)
+        self.on_manifold = any(m is not None and not m.euclidean for m in manifolds)
+        if self.on_manifold and any(m is None for m in manifolds):
+            raise ParameterError("a state on manifolds needs the vehicle's, the landmarks' and the "
+                                 "measurements' manifold (motion.manifold, observation.landmark_manifold "
+                                 "and observation.measurement_manifold)")
 
     # ---------------------------------------------------------------------------------------
     def predict(
@@ -127,6 +159,8 @@ class SlamEngine:
         """
         nv = state.vehicle_size
         motion = self.motion if motion is None else motion
+        if self.on_manifold:
+            return self._predict_on_manifold(state, u, Q, additive_noise, motion)
         normalize_v = getattr(motion, "normalize", None)
         if self.mode == "partial" or state.dim == nv:
             predict(self.rule, state.x, state.P, motion, u=u, Q=Q, additive_noise=additive_noise,
@@ -158,6 +192,167 @@ class SlamEngine:
             predict(self.rule, state.x, state.P, full_motion, u=u, Q=Q, additive_noise=add,
                     indices=None, residual=full_residual, normalize=full_normalize, health=self.health)
         return state
+
+    # ------------------------------------------------------------------ the chart path (manifolds)
+    def _predict_on_manifold(self, state: SlamState, u: ArrayLike, Q: ArrayLike,
+                             additive_noise: ArrayLike | None, motion) -> SlamState:
+        """The prediction on the chart (module docstring): ``f̃(δ_v, u) = f(x̂_v ⊞ δ_v, u) ⊟ f(x̂_v, ū)``."""
+        Mv = self.vehicle_manifold
+        nv, nvt = state.vehicle_size, state.vehicle_tangent_size
+        xv = np.array(state.vehicle)
+        u = np.asarray(u, dtype=float)
+        y0 = np.asarray(motion(xv, u), dtype=float)
+        batch = state.batch_size
+        full = self.mode == "full" and state.tangent_dim > nvt
+
+        def f(D: Array, U: Array) -> Array:
+            Y = Mv.local(motion(Mv.retract(_per_point(xv, D, batch), D[..., :nvt]), U),
+                         _per_point(y0, D, batch))
+            return np.concatenate([Y, D[..., nvt:]], axis=-1) if full else Y
+
+        delta = np.zeros((*state.x.shape[:-1], state.tangent_dim))
+        add = additive_noise
+        if full and additive_noise is not None:
+            add = np.zeros((state.tangent_dim, state.tangent_dim))
+            add[:nvt, :nvt] = additive_noise
+        predict(self.rule, delta, state.P, f, u=u, Q=Q, additive_noise=add,
+                indices=None if full else state.vehicle_indices(), health=self.health)
+        state.x[..., :nv] = Mv.retract(y0, delta[..., :nvt])
+        self._transport(state, delta, [] if not full else state.landmark_ids, moved_vehicle=True)
+        if full:
+            self._retract_landmarks(state, delta)
+        return state
+
+    def _chart_measurements(self, state: SlamState, ids: Sequence[int], z: Array, R: Array,
+                            per_obs: bool) -> tuple[Array, Array, Array]:
+        """``ẑ₀ = h(x̂_v, x̂_m)`` of landmarks ``ids`` (``(..., m, k)``), and the measurements ``z ⊟ ẑ₀``
+        and their noises in the tangent coordinates at ``ẑ₀`` (``(..., m, k_t)``, ``(..., m, k_t, k_t)``)."""
+        Mz = self.measurement_manifold
+        xv = state.vehicle
+        xm = np.stack([state.landmark(lid) for lid in ids], axis=-2)
+        z0 = np.asarray(self.observation(xv[..., None, :], xm), dtype=float)
+        Rm = R if per_obs else np.broadcast_to(R, (*z.shape[:-1], R.shape[-2], R.shape[-1]))
+        return z0, Mz.local(z, z0), Mz.chart_noise(Rm, z0)
+
+    def _update_on_manifold(self, state: SlamState, ids: Sequence[int], z: Array, R: Array,
+                            per_obs: bool, sequential: bool) -> list[UpdateRecord]:
+        """The update on the chart (module docstring), one group of observations at a time."""
+        full = self.mode == "full"
+        kt = self.measurement_manifold.tangent_size
+        records = []
+        groups = [[i] for i in range(len(ids))] if sequential else [list(range(len(ids)))]
+        for group in groups:
+            gids = [ids[i] for i in group]
+            z0, zc, Rc = self._chart_measurements(state, gids, z[..., group, :],
+                                                  R[..., group, :, :] if per_obs else R, per_obs)
+            Rg = Rc[..., 0, :, :]
+            for j in range(1, len(group)):
+                Rg = block_diag(Rg, Rc[..., j, :, :])
+            h = self._chart_observation_function(state, gids, z0, full)
+            robust = {} if self.robust is None else {"robust": self.robust, "blocks": (kt,) * len(group)}
+            delta = np.zeros((*state.x.shape[:-1], state.tangent_dim))
+            rec = update(self.rule, delta, state.P, h, zc.reshape(*zc.shape[:-2], -1), Rg,
+                         indices=None if full else state.indices(gids), joseph=self.joseph,
+                         health=self.health, **robust)
+            records.append(rec)
+            self.apply_correction(state, delta, gids)
+        return records
+
+    def apply_correction(self, state: SlamState, delta: Array, ids: Sequence[int]) -> None:
+        """Move every mean by its part of the tangent vector ``δ`` (an update's ``K ν``, of the
+        state's tangent dimension), ``x̂ ← x̂ ⊞ δ``, and carry the covariance to the new tangent
+        spaces: the vehicle's and those of landmarks ``ids`` (and of any whose basis changes)."""
+        nv, nvt = state.vehicle_size, state.vehicle_tangent_size
+        state.x[..., :nv] = self.vehicle_manifold.retract(state.vehicle, delta[..., :nvt])
+        self._transport(state, delta, ids, moved_vehicle=True)
+        self._retract_landmarks(state, delta)
+
+    def _chart_observation_function(self, state: SlamState, ids: Sequence[int], z0: Array, full: bool):
+        """``h̃(δ_s) = h(x̂_s ⊞ δ_s) ⊟ ẑ₀`` on tangent points of the sub-state (or of the whole state)."""
+        Mv, Mm, Mz = self.vehicle_manifold, self.landmark_manifold, self.measurement_manifold
+        obs = self.observation
+        nvt = state.vehicle_tangent_size
+        batch = state.batch_size
+        xv = np.array(state.vehicle)
+        xms = [np.array(state.landmark(lid)) for lid in ids]
+        if full:
+            slices = [state.landmark_tangent_slice(lid) for lid in ids]
+        else:
+            offs = nvt + np.cumsum([0] + [state.landmark_tangent_size(lid) for lid in ids])
+            slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(offs)]
+
+        def h(D: Array) -> Array:
+            XV = Mv.retract(_per_point(xv, D, batch), D[..., :nvt])
+            return np.concatenate([Mz.local(obs(XV, Mm.retract(_per_point(xm, D, batch), D[..., sl])),
+                                            _per_point(z0[..., j, :], D, batch))
+                                   for j, (xm, sl) in enumerate(zip(xms, slices, strict=True))], axis=-1)
+
+        return h
+
+    def _augment_on_manifold(self, state: SlamState, lid: int, z: Array, R: Array) -> None:
+        """The augmentation on the chart: ``g̃(δ_v, e) = g(x̂_v ⊞ δ_v, z ⊞ e) ⊟ g(x̂_v, z)``."""
+        Mv, Mm, Mz = self.vehicle_manifold, self.landmark_manifold, self.measurement_manifold
+        nvt = state.vehicle_tangent_size
+        batch = state.batch_size
+        aug = self.augmentation
+        xv = np.array(state.vehicle)
+        y0 = np.asarray(aug(xv, z), dtype=float)
+        normalize_m = getattr(aug, "normalize", None)
+        if normalize_m is not None:
+            y0 = normalize_m(y0)
+        Rt = Mz.chart_noise(R, z)
+
+        def g(Ds: Array, E: Array) -> Array:
+            X = Mv.retract(_per_point(xv, Ds, batch), Ds[..., :nvt])
+            return Mm.local(aug(X, Mz.retract(_per_point(z, E, batch), E)), _per_point(y0, Ds, batch))
+
+        delta = np.zeros((*state.x.shape[:-1], state.tangent_dim))
+        indices = None if self.mode == "full" else state.vehicle_indices()
+        y, Pyy, Pxy = augment_moments(self.rule, delta, state.P, g, np.zeros(Rt.shape[:-1]), Rt,
+                                      indices=indices, health=self.health)
+        state.append(lid, Mm.retract(y0, y), Pyy, Pxy)
+        J = Mm.transport(y, y0)
+        sl = state.landmark_tangent_slice(lid)
+        _congruence(state, sl, J)
+
+    def _retract_landmarks(self, state: SlamState, delta: Array) -> None:
+        """``x̂_m ← x̂_m ⊞ δ_m`` for every landmark, in one vectorized call (landmarks of one size)."""
+        if not state.n_landmarks:
+            return
+        Mm = self.landmark_manifold
+        nv, nvt = state.vehicle_size, state.vehicle_tangent_size
+        lead = state.x.shape[:-1]
+        X = state.x[..., nv:].reshape(*lead, -1, Mm.mean_size)
+        D = delta[..., nvt:].reshape(*lead, -1, Mm.tangent_size)
+        state.x[..., nv:] = Mm.retract(X, D).reshape(*lead, -1)
+
+    def _transport(self, state: SlamState, delta: Array, ids: Sequence[int], moved_vehicle: bool) -> None:
+        """Carry the covariance to the tangent spaces at the moved means (module docstring): the
+        vehicle's block, the landmarks ``ids``, and every landmark whose tangent basis changes."""
+        nvt = state.vehicle_tangent_size
+        if moved_vehicle:
+            _congruence(state, slice(0, nvt), self.vehicle_manifold.transport(delta[..., :nvt]))
+        if not state.n_landmarks:
+            return
+        Mm = self.landmark_manifold
+        nv = state.vehicle_size
+        lead = state.x.shape[:-1]
+        X = state.x[..., nv:].reshape(*lead, -1, Mm.mean_size)
+        D = delta[..., nvt:].reshape(*lead, -1, Mm.tangent_size)
+        all_ids = state.landmark_ids
+        chosen = np.zeros(X.shape[-2], dtype=bool)
+        order = {lid: j for j, lid in enumerate(all_ids)}
+        chosen[[order[lid] for lid in ids]] = True
+        changes = getattr(Mm, "basis_changes", None)
+        if changes is not None:
+            moved = changes(X, D)
+            chosen |= moved if moved.ndim == 1 else np.any(moved, axis=0)
+        js = np.nonzero(chosen)[0]
+        if not len(js):
+            return
+        J = Mm.transport(D[..., js, :], X[..., js, :])
+        for i, j in enumerate(js):
+            _congruence(state, state.landmark_tangent_slice(all_ids[j]), J[..., i, :, :])
 
     # ---------------------------------------------------------------------------------------
     def _observation_function(self, state: SlamState, ids: Sequence[int], full: bool):
@@ -206,6 +401,8 @@ class SlamEngine:
         R = np.asarray(R, dtype=float)
         per_obs = R.ndim >= 3
         sequential = self.sequential if sequential is None else sequential
+        if self.on_manifold:
+            return state, self._update_on_manifold(state, ids, z, R, per_obs, sequential)
         full = self.mode == "full"
         records: list[UpdateRecord] = []
         groups = [[i] for i in range(len(ids))] if sequential else [list(range(len(ids)))]
@@ -265,6 +462,9 @@ class SlamEngine:
             return aug(Xs[..., :nv], Z)
 
         for i, lid in enumerate(new_ids):
+            if self.on_manifold:
+                self._augment_on_manifold(state, lid, z[..., i, :], R[..., i, :, :] if per_obs else R)
+                continue
             indices = None if self.mode == "full" else state.vehicle_indices()
             y, Pyy, Pxy = augment_moments(self.rule, state.x, state.P, g, z[..., i, :],
                                           R[..., i, :, :] if per_obs else R,
@@ -291,15 +491,15 @@ class SlamEngine:
         k = self.observation.measurement_size
         if not ids:
             return np.zeros((0, k)), np.zeros((0, 0))
-        nv = state.vehicle_size
-        sizes = {state.landmark_size(lid) for lid in ids}
+        nv = state.vehicle_tangent_size
+        sizes = {state.landmark_tangent_size(lid) for lid in ids}
         if len(sizes) != 1:
             raise ParameterError("predict_observations needs landmarks of one size")
         nl = sizes.pop()
         xv = state.vehicle
-        xm = np.stack([state.landmark(lid) for lid in ids])  # (L, nl)
+        xm = np.stack([state.landmark(lid) for lid in ids])  # (L, mean size)
         L = len(ids)
-        zhat, Hv, Hm = self._observation_jacobians(xv, xm)
+        zhat, Hv, Hm = self.observation_jacobians(xv, xm)
         H = np.zeros((L * k, nv + L * nl))
         H[:, :nv] = Hv.reshape(L * k, nv)
         for j in range(L):
@@ -309,14 +509,18 @@ class SlamEngine:
         C = H @ Psub @ H.T
         return zhat, 0.5 * (C + C.T)
 
-    def _observation_jacobians(self, xv: Array, xm: Array) -> tuple[Array, Array, Array]:
+    def observation_jacobians(self, xv: Array, xm: Array) -> tuple[Array, Array, Array]:
         """``ẑ_j``, ``∂h/∂x_v`` and ``∂h/∂x_m`` for each landmark row of ``xm`` (analytic or central
-        differences, vectorized over landmarks)."""
+        differences, vectorized over landmarks). On manifolds the derivatives are taken with respect
+        to the tangent coordinates, ``∂h(x̂ ⊞ δ)/∂δ`` at δ = 0 (the ambient measurement's rows)."""
         obs = self.observation
-        L, nl = xm.shape
-        nv = xv.shape[-1]
-        XV = np.broadcast_to(xv, (L, nv))
+        L = xm.shape[0]
+        XV = np.broadcast_to(xv, (L, xv.shape[-1]))
         zhat = np.asarray(obs(XV, xm), dtype=float)
+        if self.on_manifold:
+            return (zhat, *self._tangent_jacobians(XV, xm, zhat))
+        nl = xm.shape[1]
+        nv = xv.shape[-1]
         jac = getattr(obs, "jacobian", None)
         if jac is not None:
             Hv, Hm = jac(XV, xm)
@@ -333,3 +537,40 @@ class SlamEngine:
         diff = res(Yp, Ym) if res is not None else Yp - Ym
         J = np.swapaxes(diff / (2 * h[:, :, None]), 1, 2)  # (L, k, n)
         return zhat, J[:, :, :nv], J[:, :, nv:]
+
+    def _tangent_jacobians(self, XV: Array, xm: Array, zhat: Array) -> tuple[Array, Array]:
+        """``∂h(x̂_v ⊞ δ_v, x̂_m ⊞ δ_m)/∂δ`` at δ = 0: the model's ``tangent_jacobian`` if it has one,
+        else central differences through the charts (vectorized over landmarks)."""
+        obs = self.observation
+        jac = getattr(obs, "tangent_jacobian", None)
+        if jac is not None:
+            Hv, Hm = jac(XV, xm)
+            return np.asarray(Hv, dtype=float), np.asarray(Hm, dtype=float)
+        Mv, Mm = self.vehicle_manifold, self.landmark_manifold
+        L = xm.shape[0]
+        nv, nl = Mv.tangent_size, Mm.tangent_size
+        n = nv + nl
+        step = np.finfo(float).eps ** (1 / 3)
+        E = np.eye(n) * step
+        D = np.concatenate([E, -E])                                       # (2n, n)
+        XVr = np.repeat(XV, 2 * n, axis=0)
+        XMr = np.repeat(xm, 2 * n, axis=0)
+        Dt = np.tile(D, (L, 1))
+        Y = obs(Mv.retract(XVr, Dt[:, :nv]), Mm.retract(XMr, Dt[:, nv:])).reshape(L, 2 * n, -1)
+        J = np.swapaxes((Y[:, :n] - Y[:, n:]) / (2 * step), 1, 2)          # (L, k, n)
+        return J[:, :, :nv], J[:, :, nv:]
+
+
+def _per_point(a: Array, points: Array, batch: int | None) -> Array:
+    """``a`` (one row per problem: ``(k,)`` or ``(B, k)``) repeated for the rows of stacked points
+    ``(B·N, ·)`` of a batch, or broadcast over the points of one problem."""
+    if batch is None:
+        return a
+    return np.repeat(a, points.shape[0] // batch, axis=0) if points.ndim == 2 else a[:, None]
+
+
+def _congruence(state: SlamState, sl: slice, J: Array) -> None:
+    """``P ← T P Tᵀ`` with ``T`` the identity but for the block ``J`` on rows ``sl``: rows, columns."""
+    P = state.P
+    P[..., sl, :] = J @ P[..., sl, :]
+    P[..., :, sl] = P[..., :, sl] @ np.swapaxes(J, -1, -2)

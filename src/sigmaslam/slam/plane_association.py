@@ -37,9 +37,10 @@ from scipy.optimize import linear_sum_assignment
 from ..geometry import rpy_to_matrix
 from ..quantiles import chi2
 from .association import Association, Decision
+from .manifolds import RotationTranslation, skew
 from .observations import Measurements, PredictedObservations
 from .plane_map import PlaneMap, polygon_distance
-from .planes import tangent_basis, transfer_extent
+from .planes import tangent_basis, transfer_extent, vehicle_rotation
 from .state import SlamState
 
 Array = NDArray[np.float64]
@@ -126,15 +127,19 @@ def world_point_covariance(xv: ArrayLike, vehicle_cov: ArrayLike, points: ArrayL
     """``(K, 3, 3)`` first-order covariances of the world points ``R(x_v) q_k + p`` (eq 33) for the
     sensor-frame points ``q_k`` ``(K, 3)``, from the vehicle covariance ``P_vv`` (6 × 6, ``x_v =
     [p, roll, pitch, yaw]``): ``J_k P_vv J_kᵀ`` with ``J_k = [I | ∂R/∂θ_i q_k]`` (the derivative
-    of the rotation by central differences of the angles)."""
+    of the rotation by central differences of the angles); for a mean ``[p, q]`` with a tangent
+    covariance, ``J_k = [I | −R [q_k]×]``."""
     xv = np.asarray(xv, dtype=float)
     q = np.asarray(points, dtype=float).reshape(-1, 3)
-    h = 1e-6
-    steps = np.eye(3) * h
-    dR = (rpy_to_matrix(xv[3:6] + steps) - rpy_to_matrix(xv[3:6] - steps)) / (2 * h)  # (3, 3, 3)
     J = np.zeros((len(q), 3, 6))
     J[:, :, :3] = np.eye(3)
-    J[:, :, 3:] = np.einsum("iab,kb->kai", dR, q)
+    if xv.shape[-1] == RotationTranslation.mean_size:  # tangent [δp, δθ], R = R̂ Exp(δθ): −R̂ [q]×
+        J[:, :, 3:] = -vehicle_rotation(xv) @ skew(q)
+    else:
+        h = 1e-6
+        steps = np.eye(3) * h
+        dR = (rpy_to_matrix(xv[3:6] + steps) - rpy_to_matrix(xv[3:6] - steps)) / (2 * h)  # (3, 3, 3)
+        J[:, :, 3:] = np.einsum("iab,kb->kai", dR, q)
     P = np.asarray(vehicle_cov, dtype=float)[:6, :6]
     return np.einsum("kai,ij,kbj->kab", J, P, J)
 

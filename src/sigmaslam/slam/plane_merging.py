@@ -51,16 +51,37 @@ def plane_difference_jacobian(n_keep: Array) -> Array:
     return J
 
 
+def chart_difference(engine: SlamEngine, state: SlamState, keep: int, drop: int):
+    """On S² × R: ``r(δ_a, δ_b) = (m_b ⊞ δ_b) ⊟ (m_a ⊞ δ_a)`` on the tangent points of the two blocks,
+    ``r(0) = m_b ⊟ m_a`` (3 components)."""
+    M = engine.landmark_manifold
+    ma, mb = np.array(state.landmark(keep)), np.array(state.landmark(drop))
+    k = M.tangent_size
+
+    def difference(D: Array) -> Array:
+        return M.local(M.retract(mb, D[..., k:]), M.retract(ma, D[..., :k]))
+
+    return difference
+
+
 def merge_planes(engine: SlamEngine, state: SlamState, keep: int, drop: int,
                  equality_sigma: float = 1e-6) -> None:
     """Condition ``state`` on landmarks ``keep`` and ``drop`` being one plane, then remove ``drop``
-    (see the module docstring). In place."""
+    (see the module docstring). In place. On S² × R the difference is the chart difference
+    (:func:`chart_difference`), through the engine's rule, and the means are retracted."""
+    indices = state.indices([keep, drop], with_vehicle=False)
+    if getattr(engine, "on_manifold", False):
+        delta = np.zeros(state.tangent_dim)
+        update(engine.rule, delta, state.P, chart_difference(engine, state, keep, drop), np.zeros(3),
+               equality_sigma**2 * np.eye(3), indices=indices, health=engine.health)
+        engine.apply_correction(state, delta, [keep, drop])
+        state.remove(drop)
+        return
     J = plane_difference_jacobian(state.landmark(keep)[:3])
 
     def difference(X: Array) -> Array:
         return X @ J.T
 
-    indices = state.indices([keep, drop], with_vehicle=False)
     update(engine.rule, state.x, state.P, difference, np.zeros(3), equality_sigma**2 * np.eye(3),
            indices=indices, health=engine.health)
     state.remove(drop)
@@ -87,6 +108,8 @@ class PlaneMerging:
     max_distance: float = 1.0
     equality_sigma: float = 1e-6
     extent_margin: float | None = None
+    #: the engine whose formulation the test uses (set by :class:`PlaneLandmarkMap`; None: 4-D planes)
+    engine: SlamEngine | None = None
 
     def touching(self, extents: PlaneMap, keep: int, drop: int, plane: Array) -> bool:
         """Whether the hulls of ``keep`` and ``drop`` come within ``extent_margin`` on ``plane``."""
@@ -132,13 +155,21 @@ class PlaneMerging:
             pairs.append((keep, drop, d2))
         return pairs
 
-    @staticmethod
-    def mahalanobis2(state: SlamState, keep: int, drop: int) -> float:
-        """``d² = rᵀ (J P_ab Jᵀ)⁻¹ r`` of the two landmarks' difference."""
-        J = plane_difference_jacobian(state.landmark(keep)[:3])
+    def mahalanobis2(self, state: SlamState, keep: int, drop: int) -> float:
+        """``d² = rᵀ (J P_ab Jᵀ)⁻¹ r`` of the two landmarks' difference (on S² × R the chart difference
+        with ``J`` its central differences at δ = 0)."""
         idx = state.indices([keep, drop], with_vehicle=False)
-        r = J @ state.x[idx]
-        S = J @ state.P[np.ix_(idx, idx)] @ J.T
+        Pab = state.P[np.ix_(idx, idx)]
+        if self.engine is not None and self.engine.on_manifold:
+            diff = chart_difference(self.engine, state, keep, drop)
+            h = 1e-6
+            E = np.eye(len(idx)) * h
+            r = diff(np.zeros(len(idx)))
+            J = ((diff(E) - diff(-E)) / (2 * h)).T
+        else:
+            J = plane_difference_jacobian(state.landmark(keep)[:3])
+            r = J @ state.x[idx]
+        S = J @ Pab @ J.T
         return float(r @ solve_psd(S, r))
 
     def merge(self, engine: SlamEngine, state: SlamState, touched: list[int],
@@ -162,6 +193,8 @@ class PlaneLandmarkMap:
         self.extents = plane_map
         self.engine = engine
         self.merging = merging
+        if merging is not None:
+            merging.engine = engine
 
     def record(self, state: SlamState, association, new_ids: list[int], measurements) -> list[dict]:
         self.extents.record(state, association, new_ids, measurements)

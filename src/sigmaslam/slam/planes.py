@@ -39,7 +39,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..choices import MOTIONS
 from ..errors import ParameterError
-from ..geometry import matrix_to_rpy, relative_pose, rpy_to_matrix, wrap_angle
+from ..geometry import (
+    matrix_to_quaternion,
+    matrix_to_rpy,
+    quaternion_to_matrix,
+    relative_pose,
+    rpy_to_matrix,
+    wrap_angle,
+)
+from .manifolds import OrientedPlane, RotationTranslation, quaternion_product, skew, tangent_basis
 
 Array = NDArray[np.float64]
 
@@ -54,14 +62,31 @@ _EY = np.array([0.0, 1.0, 0.0])
 _EZ = np.array([0.0, 0.0, 1.0])
 
 
-def skew(v: ArrayLike) -> Array:
-    """Cross-product matrices ``[v]×`` of vectors ``v`` (``(..., 3)`` → ``(..., 3, 3)``)."""
-    v = np.asarray(v, dtype=float)
-    K = np.zeros((*v.shape[:-1], 3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
-    return K
+def vehicle_rotation(xv: ArrayLike) -> Array:
+    """``R`` of vehicle means: ``[p, α, β, γ]`` (6 numbers, ``R = Rz(γ)Ry(β)Rx(α)``) or ``[p, q]``
+    (7, the unit quaternion of :class:`~sigmaslam.slam.manifolds.RotationTranslation`)."""
+    xv = np.asarray(xv, dtype=float)
+    if xv.shape[-1] == RotationTranslation.mean_size:
+        return quaternion_to_matrix(xv[..., 3:7])
+    return rpy_to_matrix(xv[..., 3:6])
+
+
+def rpy_to_quaternion(rpy: ArrayLike) -> Array:
+    """Quaternion ``[x, y, z, w]`` of ``Rz(γ)Ry(β)Rx(α)`` (``q_z(γ) ⊗ q_y(β) ⊗ q_x(α)`` written out)."""
+    h = 0.5 * np.asarray(rpy, dtype=float)
+    cr, sr = np.cos(h[..., 0]), np.sin(h[..., 0])
+    cp, sp = np.cos(h[..., 1]), np.sin(h[..., 1])
+    cy, sy = np.cos(h[..., 2]), np.sin(h[..., 2])
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+
+
+def vehicle_rpy_state(xv: ArrayLike) -> Array:
+    """``[p, α, β, γ]`` of vehicle means of either layout (:func:`vehicle_rotation`)."""
+    xv = np.asarray(xv, dtype=float)
+    if xv.shape[-1] == RotationTranslation.mean_size:
+        return RotationTranslation.to_rpy_state(xv)
+    return xv
 
 
 def rpy_derivatives(rpy: ArrayLike) -> tuple[Array, Array, Array, Array]:
@@ -77,25 +102,6 @@ def rpy_derivatives(rpy: ArrayLike) -> tuple[Array, Array, Array, Array]:
     dRb = R @ skew(axis_b)
     dRg = skew(_EZ) @ R
     return R, dRa, dRb, dRg
-
-
-def tangent_basis(n: ArrayLike) -> Array:
-    """Orthonormal bases ``[t1 t2]`` of the planes orthogonal to unit normals ``n`` (``(..., 3, 2)``).
-
-    ``t1`` is built from the coordinate axis least aligned with ``n``; for a vertical wall this is
-    the horizontal direction along the wall, for a floor the world x axis.
-    """
-    n = np.asarray(n, dtype=float)
-    n = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
-    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
-    use_z = np.abs(nz) < 0.9
-    zero = np.zeros_like(nx)
-    # t1 = e_z × n (or e_x × n near the poles), written out: np.cross is slow on tiny arrays
-    t1 = np.where(use_z[..., None], np.stack([-ny, nx, zero], axis=-1), np.stack([zero, -nz, ny], axis=-1))
-    t1 = t1 / np.sqrt(np.sum(t1 * t1, axis=-1, keepdims=True))
-    ax, ay, az = t1[..., 0], t1[..., 1], t1[..., 2]
-    t2 = np.stack([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax], axis=-1)
-    return np.stack([t1, t2], axis=-1)
 
 
 def odometry_increment(T_prev: ArrayLike, T_curr: ArrayLike) -> Array:
@@ -174,12 +180,62 @@ class AdditiveEulerMotion(_VehicleMotion):
         return Jx, Ju
 
 
-def make_motion(name: str) -> _VehicleMotion:
-    """The motion model called ``name``: ``"se3"`` (default) or ``"euler"`` (the paper's eq 30)."""
-    models = dict(zip(MOTIONS, (SE3Motion, AdditiveEulerMotion), strict=True))
+class ManifoldMotion:
+    """Rigid composition ``T_k = T_{k-1} · ΔT(u)`` on SO(3) × R³ (the default formulation).
+
+    The mean is ``[p, q]`` (:class:`~sigmaslam.slam.manifolds.RotationTranslation`, covariance on the
+    6-D tangent ``[δp, δθ]``, ``R = R̂ Exp(δθ)``): ``p_k = p_{k-1} + R_{k-1} δp`` and
+    ``q_k = q_{k-1} ⊗ q(Rz(δγ)Ry(δβ)Rx(δα))``. The same motion as :class:`SE3Motion`; no Euler angle
+    of the pose is ever formed, so nothing is singular at pitch ±90°.
+    """
+
+    name = "manifold"
+    state_size = RotationTranslation.mean_size
+    control_size = 6
+    angle_indices = ()
+    manifold = RotationTranslation()
+
+    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        u = np.asarray(u, dtype=float)
+        q = xv[..., 3:7]
+        p = xv[..., :3] + np.einsum("...ij,...j->...i", quaternion_to_matrix(q), u[..., :3])
+        qk = quaternion_product(q, rpy_to_quaternion(u[..., 3:6]))
+        qk = qk / np.sqrt(np.sum(qk * qk, axis=-1, keepdims=True))
+        lead = np.broadcast_shapes(p.shape[:-1], qk.shape[:-1])
+        return np.concatenate([np.broadcast_to(p, (*lead, 3)), np.broadcast_to(qk, (*lead, 4))], axis=-1)
+
+    @staticmethod
+    def initial_mean(pose: ArrayLike) -> Array:
+        """``[p, q]`` of a 4×4 pose."""
+        T = np.asarray(pose, dtype=float)
+        return np.concatenate([T[..., :3, 3], matrix_to_quaternion(T[..., :3, :3])], axis=-1)
+
+
+def make_motion(name: str):
+    """The motion model called ``name``: ``"manifold"`` (default: SO(3) × R³, tangent covariance),
+    ``"se3"`` (exact composition on the roll/pitch/yaw vector) or ``"euler"`` (the paper's eq 30)."""
+    models = dict(zip(MOTIONS, (ManifoldMotion, SE3Motion, AdditiveEulerMotion), strict=True))
     if name not in models:
         raise ParameterError(f"unknown motion model {name!r}: choose one of {', '.join(MOTIONS)}")
     return models[name]()
+
+
+def make_plane_models(motion: str) -> tuple:
+    """``(motion, observation, augmentation)`` of a formulation: on manifolds for ``"manifold"``
+    (planes on S² × R, 3-D covariance blocks), the 4-D planes of eq 20 for ``"se3"`` and ``"euler"``."""
+    model = make_motion(motion)
+    if isinstance(model, ManifoldMotion):
+        return model, ManifoldPlaneObservation(), ManifoldPlaneAugmentation()
+    return model, PlaneObservation(), PlaneAugmentation()
+
+
+def initial_vehicle_mean(motion, pose: ArrayLike) -> Array:
+    """The vehicle mean of a 4×4 pose in the layout of ``motion`` (``[p, q]`` or ``[p, α, β, γ]``)."""
+    if isinstance(motion, ManifoldMotion):
+        return motion.initial_mean(pose)
+    T = np.asarray(pose, dtype=float)
+    return np.concatenate([T[..., :3, 3], matrix_to_rpy(T[..., :3, :3])], axis=-1)
 
 
 class PlaneObservation:
@@ -195,7 +251,7 @@ class PlaneObservation:
     def __call__(self, xv: ArrayLike, xm: ArrayLike) -> Array:
         xv = np.asarray(xv, dtype=float)
         xm = np.asarray(xm, dtype=float)
-        R = rpy_to_matrix(xv[..., 3:6])
+        R = vehicle_rotation(xv)
         n_w = xm[..., :3]
         n_l = np.einsum("...ji,...j->...i", R, n_w)
         d_l = xm[..., 3] + np.einsum("...i,...i->...", n_w, xv[..., :3])
@@ -240,7 +296,7 @@ class PlaneAugmentation:
     def __call__(self, xv: ArrayLike, z: ArrayLike) -> Array:
         xv = np.asarray(xv, dtype=float)
         z = np.asarray(z, dtype=float)
-        R = rpy_to_matrix(xv[..., 3:6])
+        R = vehicle_rotation(xv)
         n_w = np.einsum("...ij,...j->...i", R, z[..., :3])
         d_w = z[..., 3] - np.einsum("...i,...i->...", n_w, xv[..., :3])
         return np.concatenate([n_w, d_w[..., None]], axis=-1)
@@ -268,6 +324,42 @@ class PlaneAugmentation:
         Gz[..., 3, :3] = -np.einsum("...i,...ij->...j", p, R)
         Gz[..., 3, 3] = 1.0
         return Gv, Gz
+
+
+class ManifoldPlaneObservation(PlaneObservation):
+    """Eq 31 with the landmark and the measurement on S² × R
+    (:class:`~sigmaslam.slam.manifolds.OrientedPlane`) and the vehicle mean ``[p, q]``: the engine
+    runs the rules on tangent coordinates, so no unit-norm constraint needs restoring."""
+
+    landmark_manifold = OrientedPlane()
+    measurement_manifold = OrientedPlane()
+    constrain = None
+
+    def tangent_jacobian(self, xv: ArrayLike, xm: ArrayLike) -> tuple[Array, Array]:
+        """``∂h(x̂_v ⊞ δ_v, x̂_m ⊞ δ_m)/∂δ`` at δ = 0: ``(..., 4, 6)`` and ``(..., 4, 3)``.
+
+        With ``R = R̂ Exp(δθ)``, ``p = p̂ + δp``, ``n_W = Exp_n̂(B δ_ab)``: ``∂n_L/∂δθ = [n_L]×``,
+        ``∂d_L/∂δp = n_Wᵀ``, ``∂n_L/∂δ_ab = Rᵀ B``, ``∂d_L/∂δ_ab = pᵀ B``, ``∂d_L/∂δd = 1``.
+        """
+        xv = np.asarray(xv, dtype=float)
+        xm = np.asarray(xm, dtype=float)
+        R = vehicle_rotation(xv)
+        n_w = xm[..., :3]
+        n_l = np.einsum("...ji,...j->...i", R, n_w)
+        B = tangent_basis(n_w)
+        lead = np.broadcast_shapes(xv.shape[:-1], xm.shape[:-1])
+        Hv = np.zeros((*lead, 4, 6))
+        Hv[..., :3, 3:] = skew(n_l)
+        Hv[..., 3, :3] = n_w
+        Hm = np.zeros((*lead, 4, 3))
+        Hm[..., :3, :2] = np.swapaxes(R, -1, -2) @ B
+        Hm[..., 3, :2] = np.einsum("...i,...ij->...j", xv[..., :3], B)
+        Hm[..., 3, 2] = 1.0
+        return Hv, Hm
+
+
+class ManifoldPlaneAugmentation(PlaneAugmentation):
+    """Eq 32 from a vehicle mean ``[p, q]``, the new landmark on S² × R."""
 
 
 def normalize_plane(xm: ArrayLike) -> Array:
@@ -362,7 +454,7 @@ def transfer_extent(xv: ArrayLike, centroid: ArrayLike, scatter: ArrayLike, hull
     ``C_W = Rot · C_L``; a covariance (scatter) matrix transforms as ``R C Rᵀ``, which is used here.
     """
     xv = np.asarray(xv, dtype=float)
-    R = rpy_to_matrix(xv[3:6])
+    R = vehicle_rotation(xv)
     p = xv[:3]
     G = R @ np.asarray(centroid, dtype=float) + p
     C = R @ np.asarray(scatter, dtype=float) @ R.T

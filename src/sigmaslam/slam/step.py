@@ -106,8 +106,7 @@ class SlamStep:
         association, recovered = self.locate(state, controls, measurements)
         if not association.decisions:  # nothing measured: the step was a prediction
             return StepOutcome(association, recovered=recovered)
-        nv = state.vehicle_size
-        prior = np.array(state.P[..., :nv, :nv])
+        prior = np.array(state.vehicle_cov)
         records = self.update(state, association, measurements)                            # eqs 24-25
         new_ids = self.augment(state, association, measurements)                            # eq 26
         events = self.manage_map(state, association, new_ids, measurements)
@@ -134,9 +133,8 @@ class SlamStep:
         if not self.associator.uses_moments:  # nothing to predict (known ids, not gated)
             return PredictedObservations([])
         ids = self.associator.candidates(state, measurements)
-        nv = state.vehicle_size
-        vehicle = np.array(state.x[..., :nv])
-        vehicle_cov = np.array(state.P[..., :nv, :nv])
+        vehicle = np.array(state.vehicle)
+        vehicle_cov = np.array(state.vehicle_cov)
         if not ids:
             k = self.engine.observation.measurement_size
             n_m = self.engine.observation.landmark_size
@@ -243,14 +241,14 @@ class _Snapshot:
     (a partial-mode prediction changes nothing else), or the whole state in full mode."""
 
     def __init__(self, state: SlamState, vehicle_only: bool):
-        nv = state.vehicle_size
-        self.rows = nv if vehicle_only else state.dim
+        self.rows = state.vehicle_size if vehicle_only else state.dim  # of x
+        self.tangent_rows = state.vehicle_tangent_size if vehicle_only else state.tangent_dim  # of P
         self.x = np.array(state.x[..., : self.rows])
-        self.P_rows = np.array(state.P[..., : self.rows, :])
-        self.P_columns = np.array(state.P[..., :, : self.rows])
+        self.P_rows = np.array(state.P[..., : self.tangent_rows, :])
+        self.P_columns = np.array(state.P[..., :, : self.tangent_rows])
 
     def restore(self, state: SlamState) -> None:
-        r = self.rows
-        state.x[..., :r] = self.x
+        r = self.tangent_rows
+        state.x[..., : self.rows] = self.x
         state.P[..., :r, :] = self.P_rows
         state.P[..., :, :r] = self.P_columns
