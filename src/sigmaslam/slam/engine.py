@@ -268,24 +268,29 @@ class SlamEngine:
         self._retract_landmarks(state, delta)
 
     def _chart_observation_function(self, state: SlamState, ids: Sequence[int], z0: Array, full: bool):
-        """``h̃(δ_s) = h(x̂_s ⊞ δ_s) ⊟ ẑ₀`` on tangent points of the sub-state (or of the whole state)."""
+        """``h̃(δ_s) = h(x̂_s ⊞ δ_s) ⊟ ẑ₀`` on tangent points of the sub-state (or of the whole state),
+        all landmarks ``ids`` in one call of each map (they share one size)."""
         Mv, Mm, Mz = self.vehicle_manifold, self.landmark_manifold, self.measurement_manifold
         obs = self.observation
         nvt = state.vehicle_tangent_size
+        kt = Mm.tangent_size
         batch = state.batch_size
         xv = np.array(state.vehicle)
-        xms = [np.array(state.landmark(lid)) for lid in ids]
+        xm = np.stack([state.landmark(lid) for lid in ids], axis=-2)      # (..., m, 4)
+        m = len(ids)
         if full:
-            slices = [state.landmark_tangent_slice(lid) for lid in ids]
+            cols = np.concatenate([np.arange(state.landmark_tangent_slice(lid).start,
+                                             state.landmark_tangent_slice(lid).stop) for lid in ids])
         else:
-            offs = nvt + np.cumsum([0] + [state.landmark_tangent_size(lid) for lid in ids])
-            slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(offs)]
+            cols = None
 
         def h(D: Array) -> Array:
             XV = Mv.retract(_per_point(xv, D, batch), D[..., :nvt])
-            return np.concatenate([Mz.local(obs(XV, Mm.retract(_per_point(xm, D, batch), D[..., sl])),
-                                            _per_point(z0[..., j, :], D, batch))
-                                   for j, (xm, sl) in enumerate(zip(xms, slices, strict=True))], axis=-1)
+            Dm = D[..., nvt:] if cols is None else D[..., cols]
+            Dm = Dm.reshape(*Dm.shape[:-1], m, kt)
+            Z = obs(XV[..., None, :], Mm.retract(_per_point(xm, D, batch), Dm))
+            out = Mz.local(Z, _per_point(z0, D, batch))
+            return out.reshape(*out.shape[:-2], m * Mz.tangent_size)
 
         return h
 
@@ -562,11 +567,13 @@ class SlamEngine:
 
 
 def _per_point(a: Array, points: Array, batch: int | None) -> Array:
-    """``a`` (one row per problem: ``(k,)`` or ``(B, k)``) repeated for the rows of stacked points
-    ``(B·N, ·)`` of a batch, or broadcast over the points of one problem."""
+    """``a`` (one entry per problem: ``(...)`` or ``(B, ...)``) repeated for the rows of stacked
+    points ``(B·N, ·)`` of a batch, or broadcast over the points of one problem."""
     if batch is None:
         return a
-    return np.repeat(a, points.shape[0] // batch, axis=0) if points.ndim == 2 else a[:, None]
+    if points.ndim == 2:
+        return np.repeat(a, points.shape[0] // batch, axis=0)
+    return np.expand_dims(a, 1)
 
 
 def _congruence(state: SlamState, sl: slice, J: Array) -> None:

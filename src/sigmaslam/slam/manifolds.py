@@ -197,13 +197,18 @@ def tangent_basis(n: ArrayLike) -> Array:
     n = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
     nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
     use_z = np.abs(nz) < TANGENT_SWITCH
-    zero = np.zeros_like(nx)
-    # t1 = e_z × n (or e_x × n near the poles), written out: np.cross is slow on tiny arrays
-    t1 = np.where(use_z[..., None], np.stack([-ny, nx, zero], axis=-1), np.stack([zero, -nz, ny], axis=-1))
-    t1 = t1 / np.sqrt(np.sum(t1 * t1, axis=-1, keepdims=True))
-    ax, ay, az = t1[..., 0], t1[..., 1], t1[..., 2]
-    t2 = np.stack([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax], axis=-1)
-    return np.stack([t1, t2], axis=-1)
+    # t1 = e_z × n = (−n_y, n_x, 0) or, near the poles, e_x × n = (0, −n_z, n_y), normalized; written
+    # out component by component (np.cross and np.stack cost more than the arithmetic on tiny arrays)
+    out = np.empty((*n.shape, 2))
+    inv = 1.0 / np.sqrt(np.where(use_z, nx * nx, nz * nz) + ny * ny)
+    a = np.where(use_z, -ny, 0.0) * inv
+    b = np.where(use_z, nx, -nz) * inv
+    c = np.where(use_z, 0.0, ny) * inv
+    out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = a, b, c
+    out[..., 0, 1] = ny * c - nz * b      # t2 = n × t1
+    out[..., 1, 1] = nz * a - nx * c
+    out[..., 2, 1] = nx * b - ny * a
+    return out
 
 
 
@@ -292,10 +297,8 @@ class OrientedPlane:
         delta = np.asarray(delta, dtype=float)
         base = self.retract(x, delta)
         h = 1e-6
-        E = np.eye(3) * h
+        E = np.concatenate([np.eye(3), -np.eye(3)]) * h                     # (6, 3)
         lead = delta.shape[:-1]
-        plus = self.retract(x[..., None, :], delta[..., None, :] + E)
-        minus = self.retract(x[..., None, :], delta[..., None, :] - E)
-        ref = np.broadcast_to(base[..., None, :], (*lead, 3, 4))
-        cols = (self.local(plus, ref) - self.local(minus, ref)) / (2.0 * h)   # (..., 3 (ε_j), 3)
-        return np.swapaxes(cols, -1, -2)
+        moved = self.retract(x[..., None, :], delta[..., None, :] + E)      # (..., 6, 4)
+        d = self.local(moved, np.broadcast_to(base[..., None, :], (*lead, 6, 4)))
+        return np.swapaxes((d[..., :3, :] - d[..., 3:, :]) / (2.0 * h), -1, -2)
