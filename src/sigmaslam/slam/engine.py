@@ -218,8 +218,8 @@ class SlamEngine:
         predict(self.rule, delta, state.P, f, u=u, Q=Q, additive_noise=add,
                 indices=None if full else state.vehicle_indices(), health=self.health)
         state.x[..., :nv] = Mv.retract(y0, delta[..., :nvt])
-        self._transport(state, delta, [] if not full else state.landmark_ids, moved_vehicle=True)
-        if full:
+        self._transport_vehicle(state, delta)
+        if full:  # the rule ran on the whole state: the landmarks' means moved by round-off only
             self._retract_landmarks(state, delta)
         return state
 
@@ -264,8 +264,8 @@ class SlamEngine:
         spaces: the vehicle's and those of landmarks ``ids`` (and of any whose basis changes)."""
         nv, nvt = state.vehicle_size, state.vehicle_tangent_size
         state.x[..., :nv] = self.vehicle_manifold.retract(state.vehicle, delta[..., :nvt])
-        self._transport(state, delta, ids, moved_vehicle=True)
-        self._retract_landmarks(state, delta)
+        self._transport_vehicle(state, delta)
+        self._retract_landmarks(state, delta, ids)
 
     def _chart_observation_function(self, state: SlamState, ids: Sequence[int], z0: Array, full: bool):
         """``h̃(δ_s) = h(x̂_s ⊞ δ_s) ⊟ ẑ₀`` on tangent points of the sub-state (or of the whole state),
@@ -320,8 +320,10 @@ class SlamEngine:
         sl = state.landmark_tangent_slice(lid)
         _congruence(state, sl, J)
 
-    def _retract_landmarks(self, state: SlamState, delta: Array) -> None:
-        """``x̂_m ← x̂_m ⊞ δ_m`` for every landmark, in one vectorized call (landmarks of one size)."""
+    def _retract_landmarks(self, state: SlamState, delta: Array, ids: Sequence[int] = ()) -> None:
+        """``x̂_m ← x̂_m ⊞ δ_m`` for every landmark, in one vectorized call (landmarks of one size), with
+        the covariance carried to the new tangent spaces for the landmarks ``ids`` and for every
+        landmark whose tangent basis changes (module docstring)."""
         if not state.n_landmarks:
             return
         Mm = self.landmark_manifold
@@ -329,35 +331,25 @@ class SlamEngine:
         lead = state.x.shape[:-1]
         X = state.x[..., nv:].reshape(*lead, -1, Mm.mean_size)
         D = delta[..., nvt:].reshape(*lead, -1, Mm.tangent_size)
-        state.x[..., nv:] = Mm.retract(X, D).reshape(*lead, -1)
-
-    def _transport(self, state: SlamState, delta: Array, ids: Sequence[int], moved_vehicle: bool) -> None:
-        """Carry the covariance to the tangent spaces at the moved means (module docstring): the
-        vehicle's block, the landmarks ``ids``, and every landmark whose tangent basis changes."""
-        nvt = state.vehicle_tangent_size
-        if moved_vehicle:
-            _congruence(state, slice(0, nvt), self.vehicle_manifold.transport(delta[..., :nvt]))
-        if not state.n_landmarks:
-            return
-        Mm = self.landmark_manifold
-        nv = state.vehicle_size
-        lead = state.x.shape[:-1]
-        X = state.x[..., nv:].reshape(*lead, -1, Mm.mean_size)
-        D = delta[..., nvt:].reshape(*lead, -1, Mm.tangent_size)
+        Y = Mm.retract(X, D)
+        chosen = Mm.basis_changes(X, Y)
+        if chosen.ndim > 1:
+            chosen = np.any(chosen, axis=0)
         all_ids = state.landmark_ids
-        chosen = np.zeros(X.shape[-2], dtype=bool)
-        order = {lid: j for j, lid in enumerate(all_ids)}
-        chosen[[order[lid] for lid in ids]] = True
-        changes = getattr(Mm, "basis_changes", None)
-        if changes is not None:
-            moved = changes(X, D)
-            chosen |= moved if moved.ndim == 1 else np.any(moved, axis=0)
+        if ids:
+            order = {lid: j for j, lid in enumerate(all_ids)}
+            chosen[[order[lid] for lid in ids]] = True
         js = np.nonzero(chosen)[0]
-        if not len(js):
-            return
-        J = Mm.transport(D[..., js, :], X[..., js, :])
-        for i, j in enumerate(js):
-            _congruence(state, state.landmark_tangent_slice(all_ids[j]), J[..., i, :, :])
+        if len(js):
+            J = Mm.transport(D[..., js, :], X[..., js, :])
+            for i, j in enumerate(js):
+                _congruence(state, state.landmark_tangent_slice(all_ids[j]), J[..., i, :, :])
+        state.x[..., nv:] = Y.reshape(*lead, -1)
+
+    def _transport_vehicle(self, state: SlamState, delta: Array) -> None:
+        """The vehicle's covariance carried to the tangent space at its moved mean (``J_r(δθ̂)``)."""
+        nvt = state.vehicle_tangent_size
+        _congruence(state, slice(0, nvt), self.vehicle_manifold.transport(delta[..., :nvt]))
 
     # ---------------------------------------------------------------------------------------
     def _observation_function(self, state: SlamState, ids: Sequence[int], full: bool):

@@ -282,12 +282,13 @@ class OrientedPlane:
         C = np.swapaxes(T, -1, -2) @ np.asarray(R, dtype=float) @ T
         return 0.5 * (C + np.swapaxes(C, -1, -2))
 
-    def basis_changes(self, x: ArrayLike, delta: ArrayLike) -> NDArray[np.bool_]:
-        """Whether ``B`` switches construction between ``x`` and ``x ⊞ δ`` (``|n_z|`` crossing 0.9,
+    @staticmethod
+    def basis_changes(x: ArrayLike, y: ArrayLike) -> NDArray[np.bool_]:
+        """Whether ``B`` switches construction between ``x`` and ``y = x ⊞ δ`` (``|n_z|`` crossing 0.9,
         see :func:`tangent_basis`): the new tangent coordinates are then rotated against the old
         ones, and the covariance must be transported whatever the size of ``δ``."""
         x = np.asarray(x, dtype=float)
-        y = self.retract(x, delta)
+        y = np.asarray(y, dtype=float)
         return (np.abs(x[..., 2]) < TANGENT_SWITCH) != (np.abs(y[..., 2]) < TANGENT_SWITCH)
 
     def transport(self, delta: ArrayLike, x: ArrayLike) -> Array:
