@@ -1,0 +1,421 @@
+"""Benchmark ``consistency3d``: vehicle NEES, accuracy and speed of planar 3D SLAM, motion by motion.
+
+The acceptance harness of issue 13 (the pose on a manifold). For every world × seed of the grid the
+world is synthesized once (:func:`~sigmaslam.datasets.worlds.generate_world`, as ``sigmaslam
+synth`` writes it) and its planes are extracted once (:func:`~sigmaslam.pipeline.run.extract_all`,
+the extractor ``sigmaslam run`` uses by default); every filter × motion then runs on those same
+planes (common random numbers) through :func:`~sigmaslam.pipeline.run_planar_slam` with the default
+:class:`~sigmaslam.pipeline.SlamSettings` and only ``motion`` changed, and its result folder is
+written by :func:`~sigmaslam.pipeline.outputs.write_run_files` (no figures) under
+``OUT/runs/WORLD-seedS-Nscans/FILTER-MOTION``. The numbers of a run are read back from the folder
+it wrote (``metrics.json``, ``run.json``), so they are whatever the pipeline's metrics compute.
+
+Per run (:func:`run_row`):
+
+* the fraction of the scans k ≥ 1 (scan 0 is the given first pose, :data:`FIRST_SCAN`) whose
+  vehicle NEES ε_k (6 dof, ``metrics.json`` ``nees.per_scan``) lies inside the two-sided 95 % band
+  of one run, [χ²₆⁻¹(0.025), χ²₆⁻¹(0.975)] = [1.24, 14.45] (:func:`nees_band`; a scan whose NEES
+  is undefined counts as outside), and the time average of ε_k (E ε = 6 for a consistent filter);
+* mean and max position error, max rotation error (deg), the covariance repairs of ``run.json``;
+* speed: scans per CPU second of the filter on the extracted planes (``time.process_time`` of the
+  worker process around the run), and end to end with the world's extraction CPU time added.
+
+Over seeds (:func:`summarize`): per world × filter × motion the mean and range of each number and
+how many runs pass the issue's lines (fraction ≥ :data:`FRACTION_GOAL`, time average in
+:data:`AVERAGE_GOAL`); per world × filter and pair of motions (A before B in the list) the paired
+difference A − B of the max position error, seed by seed, with its 95 % Student-t interval
+(:func:`~sigmaslam.eval.metrics.paired_difference`).
+
+``OUT/results.json`` and ``OUT/table.md`` are rewritten atomically after every world × seed; a run
+whose folder is already complete in ``OUT`` is read, not run again (resume).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..choices import MOTIONS, RULE_NAMES
+from ..datasets.registry import open_dataset
+from ..datasets.worlds import WORLDS, default_scans, generate_world
+from ..errors import ParameterError, SigmaslamError
+from ..eval.metrics import chi2_band, paired_difference
+from ..outputs import atomic_output_dir, atomic_write_text, json_safe
+from ..pipeline import SlamSettings, run_planar_slam
+from ..pipeline.outputs import write_run_files
+from ..pipeline.run import extract_all
+from .machine import describe_machine
+
+#: the benchmark's name in ``results.json`` (how a resumable ``--out`` folder is recognised)
+NAME = "consistency3d"
+#: the vehicle state's degrees of freedom and the band's confidence (issue 13)
+NEES_DOF = 6
+CONFIDENCE = 0.95
+#: the NEES is counted from this scan on: scan 0 is the anchor, the filter's given first pose (its
+#: error is 0 by construction, an ε of 0 that says nothing about the filter)
+FIRST_SCAN = 1
+#: the issue's lines: NEES inside its band in at least this fraction of the scans, time average in
+FRACTION_GOAL = 0.90
+AVERAGE_GOAL = (2.0, 12.0)
+#: the default grid (``--scans``: None is every world's whole route)
+DEFAULT_WORLDS = tuple(WORLDS)
+DEFAULT_SEEDS = (0, 1, 2, 3, 4)
+DEFAULT_FILTERS = ("rspkf", "ekf")
+#: ``--quick``: the first scans of two seeds (when ``--scans`` / ``--seeds`` are not given)
+QUICK_SCANS = 30
+QUICK_SEEDS = (0, 1)
+#: a run folder is complete when it holds these (written last, in one atomic rename)
+RUN_FILES = ("metrics.json", "run.json", "bench.json")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The runs of the benchmark: every world × seed × filter × motion; ``n_scans`` None is each
+    world's whole route (:func:`~sigmaslam.datasets.worlds.default_scans`)."""
+
+    worlds: tuple[str, ...] = DEFAULT_WORLDS
+    seeds: tuple[int, ...] = DEFAULT_SEEDS
+    filters: tuple[str, ...] = DEFAULT_FILTERS
+    motions: tuple[str, ...] = tuple(MOTIONS)
+    n_scans: int | None = None
+
+    def __post_init__(self) -> None:
+        for label, given, known in (("worlds", self.worlds, WORLDS), ("filters", self.filters, RULE_NAMES),
+                                    ("motions", self.motions, MOTIONS)):
+            if not given:
+                raise ParameterError(f"--{label}: empty list")
+            bad = [v for v in given if v not in known]
+            if bad:
+                raise ParameterError(f"--{label}: unknown {', '.join(bad)}; choose from {', '.join(known)}")
+            if len(set(given)) != len(given):
+                raise ParameterError(f"--{label}: {', '.join(given)} names one twice")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ParameterError(f"--seeds: need distinct seeds ≥ 0, got {list(self.seeds)}")
+        if self.n_scans is not None and self.n_scans < 2:
+            raise ParameterError(f"--scans: need at least 2 scans, got {self.n_scans}")
+
+    def scans(self, world: str) -> int:
+        """The number of scans of ``world`` in this grid."""
+        return default_scans(world) if self.n_scans is None else self.n_scans
+
+    def jobs(self) -> list[tuple[str, int]]:
+        """The world × seed pairs, longest world first (so parallel workers finish together)."""
+        pairs = [(w, s) for w in self.worlds for s in self.seeds]
+        return sorted(pairs, key=lambda p: -self.scans(p[0]))
+
+
+def parse_list(text: str, option: str) -> tuple[str, ...]:
+    """A comma list (``--worlds``, ``--filters``, ``--motions``) as a tuple of lower-case names."""
+    names = tuple(v.strip().lower() for v in text.split(",") if v.strip())
+    if not names:
+        raise ParameterError(f"{option}: empty list {text!r}")
+    return names
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``--seeds``: a range ``A-B`` (inclusive), a comma list of seeds and ranges (``0,3,5-7``), or a
+    single number N meaning a count: seeds ``0 … N−1``."""
+    text = text.strip()
+    try:
+        if text.isdigit():
+            n = int(text)
+            if n < 1:
+                raise ParameterError(f"--seeds: a count must be ≥ 1, got {text}")
+            return tuple(range(n))
+        seeds: list[int] = []
+        for part in text.split(","):
+            a, sep, b = part.strip().partition("-")
+            lo, hi = int(a), int(b) if sep else int(a)
+            if hi < lo:
+                raise ParameterError(f"--seeds: empty range {part.strip()!r}")
+            seeds.extend(range(lo, hi + 1))
+    except ValueError:
+        raise ParameterError(f"--seeds: {text!r} is not a count, a range A-B or a comma list") from None
+    return tuple(seeds)
+
+
+def nees_band(dof: int = NEES_DOF, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The two-sided ``confidence`` band of one run's NEES ε_k ~ χ²(dof):
+    [χ²⁻¹_dof((1 − c)/2), χ²⁻¹_dof((1 + c)/2)] (:func:`~sigmaslam.eval.metrics.chi2_band`, M = 1)."""
+    return chi2_band(dof, 1, confidence)
+
+
+def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
+                 first: int = FIRST_SCAN) -> dict:
+    """Over scans ``first, first + 1, …``: the fraction whose NEES lies in ``band`` (an undefined
+    value, None or NaN, counts as outside), the time average of the defined values, how many were
+    undefined, and how many scans were counted."""
+    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
+    finite = np.isfinite(v)
+    inside = finite & (v >= band[0]) & (v <= band[1])
+    return {"n_scans": int(v.size), "fraction_inside": float(np.mean(inside)) if v.size else float("nan"),
+            "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
+            "undefined": int(np.sum(~finite))}
+
+
+def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str, motion: str) -> Path:
+    """``OUT/runs/WORLD-seedS-Nscans/FILTER-MOTION``: where one run's result folder goes."""
+    return out / "runs" / f"{world}-seed{seed}-{n_scans}scans" / f"{filter_name}-{motion}"
+
+
+def _complete(folder: Path) -> bool:
+    return all((folder / f).is_file() for f in RUN_FILES)
+
+
+def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
+    """The table row of one finished run folder (``metrics.json``, ``run.json`` and the benchmark's
+    ``bench.json``: world, seed, filter, motion, CPU seconds)."""
+    band = nees_band() if band is None else band
+    metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    bench = json.loads((folder / "bench.json").read_text(encoding="utf-8"))
+    per_scan = metrics["nees"]["per_scan"]
+    nees = nees_numbers(per_scan, band)
+    health = info.get("covariance_health") or {}
+    n = int(metrics["n_scans"])
+    cpu, extract = bench["filter_cpu_seconds"], bench["extract_cpu_seconds"]
+    return {
+        "world": bench["world"], "seed": bench["seed"], "filter": bench["filter"], "motion": bench["motion"],
+        "n_scans": n, "nees_scans": nees["n_scans"], "nees_fraction_inside": nees["fraction_inside"],
+        "nees_time_average": nees["time_average"], "nees_undefined": nees["undefined"],
+        "position_error_mean": metrics["position_error"]["mean"],
+        "position_error_max": metrics["position_error"]["max"],
+        "rotation_error_max_deg": metrics["rotation_error"]["max_deg"],
+        "covariance_repairs": health.get("repairs"), "covariance_checks": health.get("checks"),
+        "filter_cpu_seconds": cpu, "extract_cpu_seconds": extract,
+        "scans_per_cpu_second": n / cpu if cpu > 0 else float("nan"),
+        "scans_per_cpu_second_end_to_end": n / (cpu + extract) if cpu + extract > 0 else float("nan"),
+        "passes": bool(nees["fraction_inside"] >= FRACTION_GOAL
+                       and AVERAGE_GOAL[0] <= nees["time_average"] <= AVERAGE_GOAL[1]),
+        "nees_per_scan": per_scan,
+    }
+
+
+def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[str],
+              motions: Sequence[str]) -> list[dict]:
+    """All runs of one world × seed: synthesize it and extract its planes once (only when a run is
+    missing from ``out``), run each filter × motion on them, write each run's folder; the rows of
+    every run of the pair, the finished ones read back from ``out``."""
+    band = nees_band()
+    todo = [(f, m) for f in filters for m in motions
+            if not _complete(run_folder(out, world, seed, n_scans, f, m))]
+    if todo:
+        with tempfile.TemporaryDirectory(prefix=f"{NAME}-{world}-{seed}-") as tmp:
+            folder = generate_world(world, Path(tmp) / world, n_scans, seed, workers=1)
+            dataset = open_dataset(folder)
+            c0 = time.process_time()
+            sequence = extract_all(dataset, workers=0)
+            extract_cpu = time.process_time() - c0
+            truth = dataset.ground_truth
+            for filter_name, motion in todo:
+                settings = replace(SlamSettings(), filter=filter_name, motion=motion)
+                c0 = time.process_time()
+                result = run_planar_slam(sequence, filter_name, settings=settings, ground_truth=truth,
+                                         description=f"{world} seed {seed}", workers=0)
+                cpu = time.process_time() - c0
+                bench = {"benchmark": NAME, "world": world, "seed": seed, "n_scans": n_scans,
+                         "filter": filter_name, "motion": motion, "filter_cpu_seconds": cpu,
+                         "extract_cpu_seconds": extract_cpu}
+                with atomic_output_dir(run_folder(out, world, seed, n_scans, filter_name, motion)) as tmp_run:
+                    write_run_files(result, tmp_run, figures=False)
+                    text = json.dumps(json_safe(bench), indent=1)
+                    (tmp_run / "bench.json").write_text(text, encoding="utf-8")
+    rows = []
+    for f in filters:
+        for m in motions:
+            folder = run_folder(out, world, seed, n_scans, f, m)
+            rows.append({**run_row(folder, band), "folder": folder.relative_to(out).as_posix()})
+    return rows
+
+
+# --------------------------------------------------------------------------- summaries
+
+
+def _stats(values: Iterable[float | None]) -> dict:
+    v = np.array([np.nan if x is None else x for x in values], dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"mean": float("nan"), "min": float("nan"), "max": float("nan"), "n": 0}
+    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+
+
+#: the numbers summarized over seeds
+SUMMARY_KEYS = ("nees_fraction_inside", "nees_time_average", "position_error_mean", "position_error_max",
+                "rotation_error_max_deg", "covariance_repairs", "scans_per_cpu_second")
+
+
+def summarize(rows: Sequence[dict], grid: Grid,
+              confidence: float = CONFIDENCE) -> tuple[list[dict], list[dict]]:
+    """Per world × filter × motion over seeds (mean, min, max of :data:`SUMMARY_KEYS`, passing runs),
+    and per world × filter and motion pair (A, B), A listed before B, the paired difference A − B of
+    the max position error over the seeds both ran (mean, Student-t ``confidence`` interval)."""
+    index = {(r["world"], r["filter"], r["motion"], r["seed"]): r for r in rows}
+    summary, paired = [], []
+    for w in grid.worlds:
+        for f in grid.filters:
+            for m in grid.motions:
+                runs = [index[(w, f, m, s)] for s in grid.seeds if (w, f, m, s) in index]
+                if not runs:
+                    continue
+                entry = {"world": w, "filter": f, "motion": m, "n_seeds": len(runs),
+                         "passing": sum(r["passes"] for r in runs)}
+                entry.update({k: _stats(r[k] for r in runs) for k in SUMMARY_KEYS})
+                summary.append(entry)
+            for i, a in enumerate(grid.motions):
+                for b in grid.motions[i + 1:]:
+                    seeds = [s for s in grid.seeds if (w, f, a, s) in index and (w, f, b, s) in index]
+                    if not seeds:
+                        continue
+                    d = paired_difference([index[(w, f, a, s)]["position_error_max"] for s in seeds],
+                                          [index[(w, f, b, s)]["position_error_max"] for s in seeds],
+                                          confidence, (a, b))
+                    paired.append({"world": w, "filter": f, "a": a, "b": b, "metric": "position_error_max",
+                                   "seeds": seeds, **d.to_dict()})
+    return summary, paired
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _f(v: float | None, fmt: str) -> str:
+    return "–" if v is None or not np.isfinite(v) else format(v, fmt)
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _range(s: dict, fmt: str, scale: float = 1.0) -> str:
+    if not s["n"]:
+        return "–"
+    mean, lo, hi = (format(s[k] * scale, fmt) for k in ("mean", "min", "max"))
+    return mean if s["n"] < 2 else f"{mean} ({lo} – {hi})"
+
+
+def markdown(rows: Sequence[dict], summary: Sequence[dict], paired: Sequence[dict], grid: Grid,
+             band: tuple[float, float]) -> str:
+    """The three tables: one row per run, the summary over seeds, the paired differences."""
+    order = {(w, s, f, m): i for i, (w, s, f, m) in enumerate(
+        (w, s, f, m) for w in grid.worlds for s in grid.seeds for f in grid.filters for m in grid.motions)}
+    runs = sorted(rows, key=lambda r: order.get((r["world"], r["seed"], r["filter"], r["motion"]),
+                                                len(order)))
+    lo, hi = band
+    body = [[r["world"], str(r["seed"]), r["filter"], r["motion"], str(r["n_scans"]),
+             _f(100 * r["nees_fraction_inside"], ".0f") + ("" if not r["nees_undefined"]
+                                                            else f" ({r['nees_undefined']} undef.)"),
+             _f(r["nees_time_average"], ".2f"), _f(r["position_error_mean"], ".3f"),
+             _f(r["position_error_max"], ".3f"), _f(r["rotation_error_max_deg"], ".2f"),
+             "–" if r["covariance_repairs"] is None else str(r["covariance_repairs"]),
+             _f(r["scans_per_cpu_second"], ".1f"), _f(r["scans_per_cpu_second_end_to_end"], ".1f"),
+             "yes" if r["passes"] else "no"] for r in runs]
+    per_run = _table(["world", "seed", "filter", "motion", "scans", "NEES in band [%]", "NEES avg",
+                      "mean pos. err [m]", "max pos. err [m]", "max rot. err [deg]", "cov. repairs",
+                      "filter scans/s (CPU)", "end to end scans/s (CPU)", "passes"], body)
+    summ = _table(["world", "filter", "motion", "seeds", "passing", "NEES in band [%]", "NEES avg",
+                   "mean pos. err [m]", "max pos. err [m]", "max rot. err [deg]", "cov. repairs",
+                   "filter scans/s (CPU)"],
+                  [[s["world"], s["filter"], s["motion"], str(s["n_seeds"]), f"{s['passing']}/{s['n_seeds']}",
+                    _range(s["nees_fraction_inside"], ".0f", 100), _range(s["nees_time_average"], ".2f"),
+                    _range(s["position_error_mean"], ".3f"), _range(s["position_error_max"], ".3f"),
+                    _range(s["rotation_error_max_deg"], ".2f"), _range(s["covariance_repairs"], ".0f"),
+                    _range(s["scans_per_cpu_second"], ".1f")] for s in summary])
+    pct = round(100 * CONFIDENCE)
+    pairs = _table(["world", "filter", "A − B", "seeds", "mean [m]", f"{pct} % t interval [m]", "verdict"],
+                   [[p["world"], p["filter"], f"{p['a']} − {p['b']}", str(p["n"]), _f(p["mean"], "+.3g"),
+                     "–" if not np.isfinite(p["ci"][0]) else f"{p['ci'][0]:+.3g} … {p['ci'][1]:+.3g}",
+                     p["verdict"]] for p in paired]) if paired else "(one motion: no pairs)"
+    scans = "each world's whole route" if grid.n_scans is None else f"the first {grid.n_scans} scans"
+    return (f"### consistency3d: vehicle NEES, accuracy and speed by motion ({scans})\n\n"
+            f"NEES band of one run (two-sided {pct} %, χ²₆): [{lo:.3f}, {hi:.3f}], counted from scan "
+            f"{FIRST_SCAN} (scan 0 is the given first pose); a run passes when its "
+            f"NEES is inside in ≥ {100 * FRACTION_GOAL:.0f} % of the scans and its time average is in "
+            f"[{AVERAGE_GOAL[0]:g}, {AVERAGE_GOAL[1]:g}]. Speed: scans per CPU second of the filter on "
+            f"the extracted planes; end to end adds the world's extraction CPU time.\n\n"
+            f"Per run:\n\n{per_run}\n\nOver seeds (mean, and range min – max):\n\n{summ}\n\n"
+            f"Paired differences of the max position error, seed by seed (A − B < 0: A lower):\n\n{pairs}\n")
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def check_out(out: Path) -> None:
+    """Raise unless ``out`` is absent, an empty folder, or an earlier ``consistency3d`` folder (it has
+    the benchmark's ``results.json``): nothing else is ever written into."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise SigmaslamError(f"{out}: exists and is not a folder; choose another output folder")
+    results = out / "results.json"
+    if results.is_file():
+        try:
+            if json.loads(results.read_text(encoding="utf-8")).get("benchmark") == NAME:
+                return
+        except (ValueError, AttributeError):
+            pass
+    elif not any(out.iterdir()):
+        return
+    raise SigmaslamError(f"{out}: refusing to write into it: it is not an earlier {NAME} folder "
+                         "(no results.json of it); choose a new output folder")
+
+
+def _write(out: Path, grid: Grid, rows: list[dict], header: dict) -> None:
+    band = nees_band()
+    summary, paired = summarize(rows, grid)
+    text = markdown(rows, summary, paired, grid, band)
+    done = {"benchmark": NAME, **header, "grid": asdict(grid), "band": list(band),
+            "fraction_goal": FRACTION_GOAL, "average_goal": list(AVERAGE_GOAL),
+            "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "load_average_end": list(os.getloadavg()), "rows": rows, "summary": summary, "paired": paired}
+    atomic_write_text(out / "results.json", json.dumps(json_safe(done), indent=1) + "\n")
+    atomic_write_text(out / "table.md", f"Machine: {header['machine']}\n\n{text}")
+
+
+def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None,
+             progress: Callable[[str, int, int, float], None] | None = None) -> str:
+    """Run (or resume) ``grid`` into ``out`` and return its Markdown (also ``out/table.md``).
+
+    ``workers`` processes run the world × seed pairs (None: one per CPU, at most one per pair; 1 runs
+    them in this process). ``progress(label, done, total, seconds)`` is called after each pair.
+    """
+    out = Path(out)
+    check_out(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = grid.jobs()
+    n_workers = min(len(jobs), os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    header = {"machine": describe_machine(), "workers": n_workers,
+              "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+              "load_average_start": list(os.getloadavg())}
+    rows: list[dict] = []
+    _write(out, grid, rows, header)
+    started = time.perf_counter()
+
+    def finished(job: tuple[str, int], new: list[dict]) -> None:
+        rows.extend(new)
+        _write(out, grid, rows, header)
+        if progress is not None:
+            progress(f"{job[0]} seed {job[1]}", len(rows) // (len(grid.filters) * len(grid.motions)),
+                     len(jobs), time.perf_counter() - started)
+
+    args = [(out, w, s, grid.scans(w), grid.filters, grid.motions) for w, s in jobs]
+    if n_workers == 1:
+        for job, a in zip(jobs, args):
+            finished(job, run_world(*a))
+    else:
+        with ProcessPoolExecutor(max_workers=n_workers) as pool:
+            pending = {pool.submit(run_world, *a): job for job, a in zip(jobs, args)}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    finished(pending.pop(fut), fut.result())
+    return (out / "table.md").read_text(encoding="utf-8")
+
