@@ -27,7 +27,9 @@ difference A − B of the max position error, seed by seed, with its 95 % Studen
 (:func:`~sigmaslam.eval.metrics.paired_difference`).
 
 ``OUT/results.json`` and ``OUT/table.md`` are rewritten atomically after every world × seed; a run
-whose folder is already complete in ``OUT`` is read, not run again (resume).
+whose folder is already complete in ``OUT`` with the same settings is read, not run again (resume:
+:func:`reusable`; the code that made it is not compared, so after changing the filter use a new
+``OUT``).
 """
 
 from __future__ import annotations
@@ -152,12 +154,19 @@ def nees_band(dof: int = NEES_DOF, confidence: float = CONFIDENCE) -> tuple[floa
 def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
                  first: int = FIRST_SCAN) -> dict:
     """Over scans ``first, first + 1, …``: the fraction whose NEES lies in ``band`` (an undefined
-    value, None or NaN, counts as outside), the time average of the defined values, how many were
-    undefined, and how many scans were counted."""
+    value, None or NaN, counts as outside), the fractions below it (too cautious) and above it (too
+    confident), the time average of the defined values, how many were undefined, and how many scans
+    were counted."""
     v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
     finite = np.isfinite(v)
     inside = finite & (v >= band[0]) & (v <= band[1])
-    return {"n_scans": int(v.size), "fraction_inside": float(np.mean(inside)) if v.size else float("nan"),
+    below, above = finite & (v < band[0]), finite & (v > band[1])
+
+    def share(mask: np.ndarray) -> float:
+        return float(np.mean(mask)) if v.size else float("nan")
+
+    return {"n_scans": int(v.size), "fraction_inside": share(inside), "fraction_below": share(below),
+            "fraction_above": share(above),
             "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
             "undefined": int(np.sum(~finite))}
 
@@ -167,8 +176,21 @@ def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str,
     return out / "runs" / f"{world}-seed{seed}-{n_scans}scans" / f"{filter_name}-{motion}"
 
 
-def _complete(folder: Path) -> bool:
-    return all((folder / f).is_file() for f in RUN_FILES)
+def run_settings(filter_name: str, motion: str) -> SlamSettings:
+    """The settings of one run: the defaults of ``sigmaslam run`` with ``filter`` and ``motion`` set."""
+    return replace(SlamSettings(), filter=filter_name, motion=motion)
+
+
+def reusable(folder: Path, settings: SlamSettings) -> bool:
+    """Whether ``folder`` holds a finished run (all of :data:`RUN_FILES`) made with ``settings`` (its
+    ``run.json`` records them): a run of other settings, e.g. after a default changed, is redone."""
+    if not all((folder / f).is_file() for f in RUN_FILES):
+        return False
+    try:
+        stored = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("settings")
+    except ValueError:
+        return False
+    return stored == json_safe(settings.to_dict())
 
 
 def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
@@ -186,6 +208,7 @@ def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
     return {
         "world": bench["world"], "seed": bench["seed"], "filter": bench["filter"], "motion": bench["motion"],
         "n_scans": n, "nees_scans": nees["n_scans"], "nees_fraction_inside": nees["fraction_inside"],
+        "nees_fraction_below": nees["fraction_below"], "nees_fraction_above": nees["fraction_above"],
         "nees_time_average": nees["time_average"], "nees_undefined": nees["undefined"],
         "position_error_mean": metrics["position_error"]["mean"],
         "position_error_max": metrics["position_error"]["max"],
@@ -196,6 +219,7 @@ def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
         "scans_per_cpu_second_end_to_end": n / (cpu + extract) if cpu + extract > 0 else float("nan"),
         "passes": bool(nees["fraction_inside"] >= FRACTION_GOAL
                        and AVERAGE_GOAL[0] <= nees["time_average"] <= AVERAGE_GOAL[1]),
+        "finished": bench.get("finished"), "load_average": bench.get("load_average"),
         "nees_per_scan": per_scan,
     }
 
@@ -207,7 +231,7 @@ def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[
     every run of the pair, the finished ones read back from ``out``."""
     band = nees_band()
     todo = [(f, m) for f in filters for m in motions
-            if not _complete(run_folder(out, world, seed, n_scans, f, m))]
+            if not reusable(run_folder(out, world, seed, n_scans, f, m), run_settings(f, m))]
     if todo:
         with tempfile.TemporaryDirectory(prefix=f"{NAME}-{world}-{seed}-") as tmp:
             folder = generate_world(world, Path(tmp) / world, n_scans, seed, workers=1)
@@ -217,14 +241,15 @@ def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[
             extract_cpu = time.process_time() - c0
             truth = dataset.ground_truth
             for filter_name, motion in todo:
-                settings = replace(SlamSettings(), filter=filter_name, motion=motion)
+                settings = run_settings(filter_name, motion)
                 c0 = time.process_time()
                 result = run_planar_slam(sequence, filter_name, settings=settings, ground_truth=truth,
                                          description=f"{world} seed {seed}", workers=0)
                 cpu = time.process_time() - c0
                 bench = {"benchmark": NAME, "world": world, "seed": seed, "n_scans": n_scans,
                          "filter": filter_name, "motion": motion, "filter_cpu_seconds": cpu,
-                         "extract_cpu_seconds": extract_cpu}
+                         "extract_cpu_seconds": extract_cpu, "finished": _now(),
+                         "load_average": list(os.getloadavg())}
                 with atomic_output_dir(run_folder(out, world, seed, n_scans, filter_name, motion)) as tmp_run:
                     write_run_files(result, tmp_run, figures=False)
                     text = json.dumps(json_safe(bench), indent=1)
@@ -249,7 +274,8 @@ def _stats(values: Iterable[float | None]) -> dict:
 
 
 #: the numbers summarized over seeds
-SUMMARY_KEYS = ("nees_fraction_inside", "nees_time_average", "position_error_mean", "position_error_max",
+SUMMARY_KEYS = ("nees_fraction_inside", "nees_fraction_below", "nees_fraction_above",
+                "nees_time_average", "position_error_mean", "position_error_max",
                 "rotation_error_max_deg", "covariance_repairs", "scans_per_cpu_second")
 
 
@@ -313,19 +339,25 @@ def markdown(rows: Sequence[dict], summary: Sequence[dict], paired: Sequence[dic
     body = [[r["world"], str(r["seed"]), r["filter"], r["motion"], str(r["n_scans"]),
              _f(100 * r["nees_fraction_inside"], ".0f") + ("" if not r["nees_undefined"]
                                                             else f" ({r['nees_undefined']} undef.)"),
+             f"{_f(100 * r['nees_fraction_below'], '.0f')} / {_f(100 * r['nees_fraction_above'], '.0f')}",
              _f(r["nees_time_average"], ".2f"), _f(r["position_error_mean"], ".3f"),
              _f(r["position_error_max"], ".3f"), _f(r["rotation_error_max_deg"], ".2f"),
              "–" if r["covariance_repairs"] is None else str(r["covariance_repairs"]),
              _f(r["scans_per_cpu_second"], ".1f"), _f(r["scans_per_cpu_second_end_to_end"], ".1f"),
              "yes" if r["passes"] else "no"] for r in runs]
-    per_run = _table(["world", "seed", "filter", "motion", "scans", "NEES in band [%]", "NEES avg",
+    per_run = _table(["world", "seed", "filter", "motion", "scans", "NEES in band [%]",
+                      "below / above band [%]", "NEES avg",
                       "mean pos. err [m]", "max pos. err [m]", "max rot. err [deg]", "cov. repairs",
                       "filter scans/s (CPU)", "end to end scans/s (CPU)", "passes"], body)
-    summ = _table(["world", "filter", "motion", "seeds", "passing", "NEES in band [%]", "NEES avg",
+    summ = _table(["world", "filter", "motion", "seeds", "passing", "NEES in band [%]",
+                   "below / above band [%] (mean)", "NEES avg",
                    "mean pos. err [m]", "max pos. err [m]", "max rot. err [deg]", "cov. repairs",
                    "filter scans/s (CPU)"],
                   [[s["world"], s["filter"], s["motion"], str(s["n_seeds"]), f"{s['passing']}/{s['n_seeds']}",
-                    _range(s["nees_fraction_inside"], ".0f", 100), _range(s["nees_time_average"], ".2f"),
+                    _range(s["nees_fraction_inside"], ".0f", 100),
+                    f"{_f(100 * s['nees_fraction_below']['mean'], '.0f')} / "
+                    f"{_f(100 * s['nees_fraction_above']['mean'], '.0f')}",
+                    _range(s["nees_time_average"], ".2f"),
                     _range(s["position_error_mean"], ".3f"), _range(s["position_error_max"], ".3f"),
                     _range(s["rotation_error_max_deg"], ".2f"), _range(s["covariance_repairs"], ".0f"),
                     _range(s["scans_per_cpu_second"], ".1f")] for s in summary])
@@ -368,16 +400,27 @@ def check_out(out: Path) -> None:
                          "(no results.json of it); choose a new output folder")
 
 
-def _write(out: Path, grid: Grid, rows: list[dict], header: dict) -> None:
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def _earlier_sessions(out: Path) -> list[dict]:
+    try:
+        return list(json.loads((out / "results.json").read_text(encoding="utf-8")).get("sessions", []))
+    except (OSError, ValueError):
+        return []
+
+
+def _write(out: Path, grid: Grid, rows: list[dict], sessions: list[dict]) -> None:
     band = nees_band()
     summary, paired = summarize(rows, grid)
     text = markdown(rows, summary, paired, grid, band)
-    done = {"benchmark": NAME, **header, "grid": asdict(grid), "band": list(band),
-            "fraction_goal": FRACTION_GOAL, "average_goal": list(AVERAGE_GOAL),
-            "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "load_average_end": list(os.getloadavg()), "rows": rows, "summary": summary, "paired": paired}
+    sessions[-1].update(finished=_now(), load_average_end=list(os.getloadavg()))
+    done = {"benchmark": NAME, "machine": describe_machine(), "grid": asdict(grid), "band": list(band),
+            "first_scan": FIRST_SCAN, "fraction_goal": FRACTION_GOAL, "average_goal": list(AVERAGE_GOAL),
+            "sessions": sessions, "rows": rows, "summary": summary, "paired": paired}
     atomic_write_text(out / "results.json", json.dumps(json_safe(done), indent=1) + "\n")
-    atomic_write_text(out / "table.md", f"Machine: {header['machine']}\n\n{text}")
+    atomic_write_text(out / "table.md", f"Machine: {describe_machine()}\n\n{text}")
 
 
 def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None,
@@ -392,16 +435,16 @@ def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None
     out.mkdir(parents=True, exist_ok=True)
     jobs = grid.jobs()
     n_workers = min(len(jobs), os.cpu_count() or 1) if workers is None else max(1, int(workers))
-    header = {"machine": describe_machine(), "workers": n_workers,
-              "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-              "load_average_start": list(os.getloadavg())}
+    # every invocation on this folder (a resumed grid has several), with the load when it ran
+    sessions = [*_earlier_sessions(out), {"started": _now(), "workers": n_workers,
+                                          "load_average_start": list(os.getloadavg())}]
     rows: list[dict] = []
-    _write(out, grid, rows, header)
+    _write(out, grid, rows, sessions)
     started = time.perf_counter()
 
     def finished(job: tuple[str, int], new: list[dict]) -> None:
         rows.extend(new)
-        _write(out, grid, rows, header)
+        _write(out, grid, rows, sessions)
         if progress is not None:
             progress(f"{job[0]} seed {job[1]}", len(rows) // (len(grid.filters) * len(grid.motions)),
                      len(jobs), time.perf_counter() - started)
