@@ -341,3 +341,80 @@ def test_manifold_merge_matches_the_vector_merge():
     assert abs(np.linalg.norm(s_m.landmark(0)[:3]) - 1.0) < MAP_TOL
     assert np.allclose(s_m.landmark(0), s_v.landmark(0), atol=1e-4)
     assert np.linalg.eigvalsh(s_m.P)[0] > 0
+
+
+def test_reference_prior_from_the_manifold_tangent():
+    """``[δp, δθ]`` → GTSAM's ``[ω, v]``: ``ω = δθ``, ``v = R̂ᵀ δp`` (checked on samples)."""
+    from sigmaslam.reference.tangent import manifold_tangent_covariance
+
+    rng = np.random.default_rng(12)
+    T = np.eye(4)
+    T[:3, :3] = rpy_to_matrix(np.array([0.2, -0.5, 2.0]))
+    A = rng.normal(0, 1, (6, 6))
+    C = A @ A.T
+    d = rng.multivariate_normal(np.zeros(6), C, 200_000)
+    xi = np.column_stack([d[:, 3:], d[:, :3] @ T[:3, :3]])
+    # a sample covariance entry has a standard error ≤ max|C|·sqrt(2/n) ≈ 3.2e-3·max|C|: six of them
+    assert np.allclose(np.cov(xi.T), manifold_tangent_covariance(T, C), atol=0.02 * np.abs(C).max())
+
+
+def _scripted_run(engine: SlamEngine, state: SlamState, rng: np.random.Generator, steps: int,
+                  batch: int | None) -> SlamState:
+    """Predict, augment two planes, then update them for ``steps`` steps (per-problem inputs)."""
+    lead = () if batch is None else (batch,)
+    planes = np.array([[0.0, 0.0, 1.0, -1.5], [0.8, 0.6, 0.0, -4.0]])
+    R = np.diag([1e-4, 1e-4, 1e-4, 1e-4])
+    Q = np.diag([1e-4] * 3 + [1e-5] * 3)
+    for k in range(steps):
+        u = np.r_[0.3, 0.0, 0.0, 0.01, -0.02, 0.05] + rng.normal(0, 0.01, (*lead, 6))
+        engine.predict(state, u, Q)
+        z = engine.observation(state.vehicle[..., None, :], planes) + rng.normal(0, 1e-3, (*lead, 2, 4))
+        z[..., :3] /= np.linalg.norm(z[..., :3], axis=-1, keepdims=True)
+        if k == 0:
+            engine.augment(state, [0, 1], z, R)
+        else:
+            engine.update(state, [0, 1], z, R)
+    return state
+
+
+@pytest.mark.parametrize("rule_name", ["ekf", "ukf"])
+def test_batched_manifold_state_equals_separate_runs(rule_name):
+    """Three problems in lock-step on the chart path give what three single runs give (the chart's
+    per-point means are repeated for each problem's points)."""
+    B = 3
+    rng = np.random.default_rng(13)
+    inputs = rng.integers(0, 2**31, B)
+    x0 = ManifoldMotion.initial_mean(np.eye(4))
+    P0 = np.diag([1e-3] * 3 + [1e-4] * 3)
+    singles = []
+    for b in range(B):
+        s = SlamState.initial(x0, P0)
+        engine = _planes_engine(rule_name, "manifold")
+        singles.append(_scripted_run(engine, s, np.random.default_rng(inputs[b]), 6, None))
+    batched = SlamState.initial(np.tile(x0, (B, 1)), np.tile(P0, (B, 1, 1)))
+
+    class PerProblem:  # the batch's b-th row of every draw comes from the b-th single run's stream
+        def __init__(self):
+            self.rngs = [np.random.default_rng(i) for i in inputs]
+
+        def normal(self, loc, scale, size):
+            return np.stack([r.normal(loc, scale, size[1:]) for r in self.rngs])
+
+    _scripted_run(_planes_engine(rule_name, "manifold"), batched, PerProblem(), 6, B)
+    for b in range(B):
+        assert np.allclose(batched.x[b], singles[b].x, atol=1e-12)
+        assert np.allclose(batched.P[b], singles[b].P, atol=1e-15)
+
+
+def test_full_and_partial_modes_agree_on_the_manifold():
+    """The rule on the whole state and on the touched sub-state: the same EKF steps (the regression
+    is exact for the linearization rule; both take the same central differences, whose truncation
+    error is O(h²) = O(ε^(2/3)) ≈ 4e-11 relative: 1e-9 is 25 times that)."""
+    states = {}
+    for mode in ("partial", "full"):
+        m, o, a = make_plane_models("manifold")
+        engine = SlamEngine(make_rule("ekf"), m, o, a, mode=mode)
+        s = SlamState.initial(ManifoldMotion.initial_mean(np.eye(4)), np.diag([1e-3] * 3 + [1e-4] * 3))
+        states[mode] = _scripted_run(engine, s, np.random.default_rng(14), 6, None)
+    assert np.allclose(states["full"].x, states["partial"].x, atol=1e-9)
+    assert np.allclose(states["full"].P, states["partial"].P, atol=1e-9 * np.abs(states["partial"].P).max())

@@ -89,9 +89,39 @@ def run(quick: bool = False) -> str:
                         f"{rate:.1f}", f"{runs[-1][0]:.1f}", " ".join(f"{v:.1f}" for v, _ in runs)])
         table2 = _table(["filter", "workers", "scans", "read ms/scan", "extract ms/scan", "filter ms/scan",
                          "scans/s end to end (median)", "best", f"all {repeat} runs"], e2e)
+        table3 = _formulations(ds, sequence, truth, repeat, auto)
     return (f"### planar3d: planar SLAM on the synthetic campus ({n_scans} scans, seed 0)\n\n"
             f"Filter time per scan (planes extracted once, {t_extract * 1e3:.1f} ms/scan; full mode "
             f"compared on the first {n_full} scans):\n\n{table1}\n\n"
             f"End to end (`run_planar_slam` streaming the uos folder; target ≥ 30 scans/s with "
             f"RSPKF; workers 0 = all in one process, else that many processes read and extract "
-            f"ahead, and their read/extract times are wall times while sharing the CPUs):\n\n{table2}\n")
+            f"ahead, and their read/extract times are wall times while sharing the CPUs):\n\n{table2}\n\n"
+            f"Formulations side by side (`--motion`; the runs of each row alternate with those of the "
+            f"`se3` row, {repeat} each, medians; ratios to `se3` of the same filter):\n\n{table3}\n")
+
+
+def _formulations(ds, sequence, truth, repeat: int, workers: int) -> str:
+    """Filter time per scan and end-to-end scans/s of every formulation against ``se3`` (the vector
+    state of before the manifold one), the runs of the formulations alternating."""
+    from ..choices import MOTIONS
+
+    rows = []
+    for name in ("ekf", "rspkf"):
+        filt: dict[str, list[float]] = {m: [] for m in MOTIONS}
+        e2e: dict[str, list[float]] = {m: [] for m in MOTIONS}
+        pos: dict[str, float] = {}
+        for _ in range(repeat):
+            for motion in MOTIONS:
+                r = run_planar_slam(sequence, name, settings=SlamSettings(motion=motion), ground_truth=truth)
+                filt[motion].append(float(np.mean(r.timings["filter"])))
+                pos[motion] = r.metrics.get("position_error", {}).get("max", float("nan"))
+                t0 = time.perf_counter()
+                r = run_planar_slam(ds, name, settings=SlamSettings(motion=motion), workers=workers)
+                e2e[motion].append(len(r.scans) / (time.perf_counter() - t0))
+        f0, e0 = float(np.median(filt["se3"])), float(np.median(e2e["se3"]))
+        for motion in MOTIONS:
+            f, e = float(np.median(filt[motion])), float(np.median(e2e[motion]))
+            rows.append([name, motion, f"{f * 1e3:.2f}", f"{f / f0:.2f}", f"{e:.1f}", f"{e / e0:.2f}",
+                         f"{pos[motion]:.3f}"])
+    return _table(["filter", "motion", "filter ms/scan", "× se3", f"scans/s end to end (workers {workers})",
+                   "× se3", "max pos. err [m]"], rows)

@@ -35,7 +35,9 @@ class PlanarProblem:
     """Factors and initial values of the planar smoothing problem (see the module docstring).
 
     Attributes:
-        prior_pose: ``(4, 4)`` ``T₀``; prior_covariance: ``(6, 6)`` on ``[p, α, β, γ]``.
+        prior_pose: ``(4, 4)`` ``T₀``; prior_covariance: ``(6, 6)`` on ``[p, α, β, γ]``, or with
+            ``prior_on_tangent`` on the filter's tangent ``[δp, δθ]`` (``R = R̂ Exp(δθ)``: the manifold
+            formulation's).
         odometry: ``(T−1, 4, 4)`` relative poses ``ΔT_k``; odometry_u ``(T−1, 6)`` the same as
             ``[δp, δα, δβ, δγ]``; odometry_covariance ``(T−1, 6, 6)`` their ``Q``.
         plane_scan, plane_landmark: ``(M,)`` scan index k (0-based) and landmark id of each plane
@@ -57,6 +59,7 @@ class PlanarProblem:
     initial_landmarks: dict[int, Array]
     association: str = "filter"
     dropped: dict[str, int] = field(default_factory=dict)
+    prior_on_tangent: bool = False
 
     @property
     def n_poses(self) -> int:
@@ -155,5 +158,5 @@ def planar_problem(
         plane_z=np.array([m[2] for m in meas], dtype=float).reshape(-1, 4),
         plane_noise=np.array([m[3] for m in meas], dtype=float).reshape(-1, 4, 4),
         initial_poses=init.copy(), initial_landmarks=landmarks, association=association,
-        dropped=dict(dropped or {}),
+        dropped=dict(dropped or {}), prior_on_tangent=settings.get("motion") == "manifold",
     )

@@ -50,7 +50,12 @@ from numpy.typing import NDArray
 from ..errors import ParameterError, require
 from ..geometry import make_pose, pose_to_state, rpy_to_matrix
 from .problem import Planar2DProblem, PlanarProblem, plane_in_world
-from .tangent import plane_tangent_covariance, pose2_tangent_covariance, pose3_tangent_covariance
+from .tangent import (
+    manifold_tangent_covariance,
+    plane_tangent_covariance,
+    pose2_tangent_covariance,
+    pose3_tangent_covariance,
+)
 
 Array = NDArray[np.float64]
 
@@ -176,7 +181,10 @@ def _planar_factors(gtsam, problem: PlanarProblem, robust: RobustKernel | None =
     """Per scan k, the list of factors whose newest pose is x_k (prior/odometry and plane factors)."""
     X, L = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.L
     by_scan: list[list] = [[] for _ in range(problem.n_poses)]
-    P0 = pose3_tangent_covariance(_state(problem.prior_pose), problem.prior_covariance)
+    if problem.prior_on_tangent:
+        P0 = manifold_tangent_covariance(problem.prior_pose, problem.prior_covariance)
+    else:
+        P0 = pose3_tangent_covariance(_state(problem.prior_pose), problem.prior_covariance)
     by_scan[0].append(gtsam.PriorFactorPose3(X(0), _pose3(gtsam, to_graph_frame(problem.prior_pose)),
                                              _gaussian(gtsam, _rotate_tangent(P0))))
     Qt = pose3_tangent_covariance(problem.odometry_u, problem.odometry_covariance)

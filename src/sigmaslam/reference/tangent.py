@@ -60,6 +60,18 @@ def pose3_tangent_covariance(x: ArrayLike, covariance: ArrayLike) -> Array:
     return 0.5 * (C + np.swapaxes(C, -1, -2))
 
 
+def manifold_tangent_covariance(pose: ArrayLike, covariance: ArrayLike) -> Array:
+    """Covariance of ``ξ = [ω, v]`` from one on the manifold formulation's tangent ``[δp, δθ]``
+    (``p = p̂ + δp``, ``R = R̂ Exp(δθ)``, :class:`~sigmaslam.slam.manifolds.RotationTranslation`) at the
+    4×4 ``pose``: the rotation parts coincide and ``v = R̂ᵀ δp``, so ``J = [[0, I], [R̂ᵀ, 0]]``."""
+    T = np.asarray(pose, dtype=float)
+    J = np.zeros((6, 6))
+    J[:3, 3:] = np.eye(3)
+    J[3:, :3] = T[:3, :3].T
+    C = J @ np.asarray(covariance, dtype=float) @ J.T
+    return 0.5 * (C + C.T)
+
+
 def pose2_tangent_covariance(u: ArrayLike, covariance: ArrayLike) -> Array:
     """Covariance of ``Pose2``'s tangent ``[v_x, v_y, ω]`` from that of an increment ``[δx, δy, δθ]``."""
     u = np.asarray(u, dtype=float)

@@ -81,15 +81,27 @@ def skew(v: ArrayLike) -> Array:
 
 
 def quaternion_product(a: ArrayLike, b: ArrayLike) -> Array:
-    """Hamilton product ``a ⊗ b`` of quaternions ``[x, y, z, w]`` (``R(a ⊗ b) = R(a) R(b)``)."""
+    """Hamilton product ``a ⊗ b`` of quaternions ``[x, y, z, w]`` (``R(a ⊗ b) = R(a) R(b)``).
+
+    When one factor is a single quaternion (the mean, against stacked points) the product is one
+    matrix product with its 4×4 left (``a ⊗ b = L(a) b``) or right (``a ⊗ b = R(b) a``) matrix.
+    """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    if a.ndim == 1:
+        x, y, z, w = a
+        return b @ np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]]).T
+    if b.ndim == 1:
+        x, y, z, w = b
+        return a @ np.array([[w, z, -y, x], [-z, w, x, y], [y, -x, w, z], [-x, -y, -z, w]]).T
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
 
 
 def quaternion_exp(w: ArrayLike) -> Array:
@@ -144,8 +156,7 @@ class RotationTranslation:
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
         q = quaternion_product(x[..., 3:7], quaternion_exp(delta[..., 3:6]))
-        q = q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
-        q = np.where(q[..., 3:4] < 0.0, -q, q)
+        q *= np.copysign(1.0 / np.sqrt(np.sum(q * q, axis=-1, keepdims=True)), q[..., 3:4])  # unit, q_w ≥ 0
         return np.concatenate([x[..., :3] + delta[..., :3], q], axis=-1)
 
     def local(self, y: ArrayLike, x: ArrayLike) -> Array:
