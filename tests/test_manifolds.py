@@ -418,3 +418,22 @@ def test_full_and_partial_modes_agree_on_the_manifold():
         states[mode] = _scripted_run(engine, s, np.random.default_rng(14), 6, None)
     assert np.allclose(states["full"].x, states["partial"].x, atol=1e-9)
     assert np.allclose(states["full"].P, states["partial"].P, atol=1e-9 * np.abs(states["partial"].P).max())
+
+
+def test_plane_transport_is_the_jacobian_of_the_change_of_chart():
+    """The closed form of ``OrientedPlane.transport`` against central differences of the maps
+    (step 1e-6: truncation ~1e-12, round-off ~1e-10)."""
+    rng = np.random.default_rng(15)
+    M = OrientedPlane()
+    x = np.column_stack([_unit(rng, 30), rng.normal(0, 5, 30)])
+    x[:5, :3] = [0.0, 0.436, 0.9]  # right at the switch of the tangent basis
+    x[:5, :3] /= np.linalg.norm(x[:5, :3], axis=1, keepdims=True)
+    d = np.vstack([rng.normal(0, 0.3, (25, 3)), rng.normal(0, 1e-6, (5, 3))])
+    J = M.transport(d, x)
+    y = M.retract(x, d)
+    h = 1e-6
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        col = (M.local(M.retract(x, d + e), y) - M.local(M.retract(x, d - e), y)) / (2 * h)
+        assert np.allclose(J[:, :, j], col, atol=FD_TOL)

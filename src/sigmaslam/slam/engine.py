@@ -232,7 +232,8 @@ class SlamEngine:
         xm = np.stack([state.landmark(lid) for lid in ids], axis=-2)
         z0 = np.asarray(self.observation(xv[..., None, :], xm), dtype=float)
         Rm = R if per_obs else np.broadcast_to(R, (*z.shape[:-1], R.shape[-2], R.shape[-1]))
-        return z0, Mz.local(z, z0), Mz.chart_noise(Rm, z0)
+        B = _basis(Mz, z0)
+        return z0, Mz.local(z, z0, **B), Mz.chart_noise(Rm, z0, **B)
 
     def _update_on_manifold(self, state: SlamState, ids: Sequence[int], z: Array, R: Array,
                             per_obs: bool, sequential: bool) -> list[UpdateRecord]:
@@ -284,12 +285,15 @@ class SlamEngine:
         else:
             cols = None
 
+        Bm = _basis(Mm, xm) if batch is None else {}  # the charts' bases, once (one problem)
+        Bz = _basis(Mz, z0) if batch is None else {}
+
         def h(D: Array) -> Array:
             XV = Mv.retract(_per_point(xv, D, batch), D[..., :nvt])
             Dm = D[..., nvt:] if cols is None else D[..., cols]
             Dm = Dm.reshape(*Dm.shape[:-1], m, kt)
-            Z = obs(XV[..., None, :], Mm.retract(_per_point(xm, D, batch), Dm))
-            out = Mz.local(Z, _per_point(z0, D, batch))
+            Z = obs(XV[..., None, :], Mm.retract(_per_point(xm, D, batch), Dm, **Bm))
+            out = Mz.local(Z, _per_point(z0, D, batch), **Bz)
             return out.reshape(*out.shape[:-2], m * Mz.tangent_size)
 
         return h
@@ -331,7 +335,8 @@ class SlamEngine:
         lead = state.x.shape[:-1]
         X = state.x[..., nv:].reshape(*lead, -1, Mm.mean_size)
         D = delta[..., nvt:].reshape(*lead, -1, Mm.tangent_size)
-        Y = Mm.retract(X, D)
+        BX = _basis(Mm, X)
+        Y = Mm.retract(X, D, **BX)
         chosen = Mm.basis_changes(X, Y)
         if chosen.ndim > 1:
             chosen = np.any(chosen, axis=0)
@@ -341,7 +346,8 @@ class SlamEngine:
             chosen[[order[lid] for lid in ids]] = True
         js = np.nonzero(chosen)[0]
         if len(js):
-            J = Mm.transport(D[..., js, :], X[..., js, :])
+            sub = {"basis": BX["basis"][..., js, :, :]} if BX else {}
+            J = Mm.transport(D[..., js, :], X[..., js, :], **sub)
             for i, j in enumerate(js):
                 _congruence(state, state.landmark_tangent_slice(all_ids[j]), J[..., i, :, :])
         state.x[..., nv:] = Y.reshape(*lead, -1)
@@ -349,6 +355,8 @@ class SlamEngine:
     def _transport_vehicle(self, state: SlamState, delta: Array) -> None:
         """The vehicle's covariance carried to the tangent space at its moved mean (``J_r(δθ̂)``)."""
         nvt = state.vehicle_tangent_size
+        if not np.any(delta[..., :nvt]):  # J = I exactly (the linearization rule's prediction)
+            return
         _congruence(state, slice(0, nvt), self.vehicle_manifold.transport(delta[..., :nvt]))
 
     # ---------------------------------------------------------------------------------------
@@ -556,6 +564,13 @@ class SlamEngine:
         Y = obs(Mv.retract(XVr, Dt[:, :nv]), Mm.retract(XMr, Dt[:, nv:])).reshape(L, 2 * n, -1)
         J = np.swapaxes((Y[:, :n] - Y[:, n:]) / (2 * step), 1, 2)          # (L, k, n)
         return J[:, :, :nv], J[:, :, nv:]
+
+
+def _basis(manifold, x: Array) -> dict:
+    """``{"basis": B(x)}`` for a manifold whose maps take a precomputed tangent basis (the planes'),
+    else ``{}``: the keyword arguments that let several maps at the same points share it."""
+    basis = getattr(manifold, "basis", None)
+    return {"basis": basis(x)} if basis is not None else {}
 
 
 def _per_point(a: Array, points: Array, batch: int | None) -> Array:

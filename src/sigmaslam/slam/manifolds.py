@@ -88,12 +88,12 @@ def quaternion_product(a: ArrayLike, b: ArrayLike) -> Array:
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    if a.ndim == 1:
-        x, y, z, w = a
-        return b @ np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]]).T
-    if b.ndim == 1:
-        x, y, z, w = b
-        return a @ np.array([[w, z, -y, x], [-z, w, x, y], [y, -x, w, z], [-x, -y, -z, w]]).T
+    if a.ndim == 1 and b.ndim > 1:
+        x, y, z, w = a.tolist()
+        return b @ np.array([[w, z, -y, -x], [-z, w, x, -y], [y, -x, w, -z], [x, y, z, w]])
+    if b.ndim == 1 and a.ndim > 1:
+        x, y, z, w = b.tolist()
+        return a @ np.array([[w, -z, y, -x], [z, w, -x, -y], [-y, x, w, -z], [x, y, z, w]])
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -102,6 +102,26 @@ def quaternion_product(a: ArrayLike, b: ArrayLike) -> Array:
     out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
     out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
     return out
+
+
+def unit_quaternion_matrix(q: ArrayLike) -> Array:
+    """``R`` of unit quaternions ``[x, y, z, w]``: ``R = (2w² − 1) I + 2 v vᵀ + 2 w [v]×`` (``v`` the
+    vector part; no renormalization, unlike :func:`~sigmaslam.geometry.quaternion_to_matrix`)."""
+    q = np.asarray(q, dtype=float)
+    v, w = q[..., :3], q[..., 3]
+    R = 2.0 * v[..., :, None] * v[..., None, :]
+    d = 2.0 * w * w - 1.0
+    wv = 2.0 * w[..., None] * v
+    R[..., 0, 0] += d
+    R[..., 1, 1] += d
+    R[..., 2, 2] += d
+    R[..., 0, 1] -= wv[..., 2]
+    R[..., 1, 0] += wv[..., 2]
+    R[..., 0, 2] += wv[..., 1]
+    R[..., 2, 0] -= wv[..., 1]
+    R[..., 1, 2] -= wv[..., 0]
+    R[..., 2, 1] += wv[..., 0]
+    return R
 
 
 def quaternion_exp(w: ArrayLike) -> Array:
@@ -192,7 +212,7 @@ class RotationTranslation:
     @staticmethod
     def rotation(x: ArrayLike) -> Array:
         """``R`` of means ``[p, q]``."""
-        return quaternion_to_matrix(np.asarray(x, dtype=float)[..., 3:7])
+        return unit_quaternion_matrix(np.asarray(x, dtype=float)[..., 3:7])
 
 
 # ------------------------------------------------------------------------------------ planes
@@ -263,33 +283,37 @@ class OrientedPlane:
         """``B(n̂)`` (``(..., 3, 2)``) of means ``[n, d]``."""
         return tangent_basis(np.asarray(x, dtype=float)[..., :3])
 
-    def retract(self, x: ArrayLike, delta: ArrayLike) -> Array:
+    def retract(self, x: ArrayLike, delta: ArrayLike, basis: Array | None = None) -> Array:
+        """``x ⊞ δ``; ``basis``: ``B(n̂)`` of ``x`` if already computed."""
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
-        v = np.einsum("...ij,...j->...i", self.basis(x), delta[..., :2])
+        B = self.basis(x) if basis is None else basis
+        v = np.einsum("...ij,...j->...i", B, delta[..., :2])
         n = sphere_exp(x[..., :3], v)
         return np.concatenate([n, (x[..., 3] + delta[..., 2])[..., None]], axis=-1)
 
-    def local(self, y: ArrayLike, x: ArrayLike) -> Array:
+    def local(self, y: ArrayLike, x: ArrayLike, basis: Array | None = None) -> Array:
+        """``y ⊟ x``; ``basis``: ``B(n̂)`` of ``x`` if already computed."""
         y = np.asarray(y, dtype=float)
         x = np.asarray(x, dtype=float)
+        B = self.basis(x) if basis is None else basis
         v = sphere_log(y[..., :3], x[..., :3])
-        ab = np.einsum("...ji,...j->...i", self.basis(x), v)
+        ab = np.einsum("...ji,...j->...i", B, v)
         return np.concatenate([ab, (y[..., 3] - x[..., 3])[..., None]], axis=-1)
 
-    def embedding(self, x: ArrayLike) -> Array:
+    def embedding(self, x: ArrayLike, basis: Array | None = None) -> Array:
         """``T = ∂(x ⊞ δ)/∂δ`` at δ = 0 (``(..., 4, 3)`` = blockdiag(B(n̂), 1)): the ambient
         covariance of ``[n, d]`` is ``T P Tᵀ``."""
-        B = self.basis(x)
+        B = self.basis(x) if basis is None else basis
         T = np.zeros((*B.shape[:-2], 4, 3))
         T[..., :3, :2] = B
         T[..., 3, 2] = 1.0
         return T
 
-    def chart_noise(self, R: ArrayLike, x: ArrayLike) -> Array:
+    def chart_noise(self, R: ArrayLike, x: ArrayLike, basis: Array | None = None) -> Array:
         """The covariance ``Tᵀ R T`` (3×3), in the tangent coordinates at ``x``, of a plane whose
         ambient ``[n, d]`` covariance is ``R`` (4×4; its radial normal part is dropped)."""
-        T = self.embedding(x)
+        T = self.embedding(x, basis)
         C = np.swapaxes(T, -1, -2) @ np.asarray(R, dtype=float) @ T
         return 0.5 * (C + np.swapaxes(C, -1, -2))
 
@@ -302,15 +326,32 @@ class OrientedPlane:
         y = np.asarray(y, dtype=float)
         return (np.abs(x[..., 2]) < TANGENT_SWITCH) != (np.abs(y[..., 2]) < TANGENT_SWITCH)
 
-    def transport(self, delta: ArrayLike, x: ArrayLike) -> Array:
-        """``∂ local(x ⊞ (δ + ε), x ⊞ δ) / ∂ε`` at ε = 0 (3×3), by central differences of the two
-        maps (the exact Jacobian of the change of chart; vectorized over planes)."""
+    def transport(self, delta: ArrayLike, x: ArrayLike, basis: Array | None = None,
+                  moved_basis: Array | None = None) -> Array:
+        """``J = ∂ local(x ⊞ (δ + ε), x ⊞ δ) / ∂ε`` at ε = 0 (3×3, vectorized over planes), exactly.
+
+        With ``v = B(n̂) δ_ab`` (θ = ‖v‖) the geodesic from ``n̂`` turns about ``ω = n̂ × v``; the
+        differential of ``Exp_n̂`` at ``v`` carries a tangent vector along ``v`` by the rotation
+        ``Exp(ω)`` and one along ``ω`` by ``Exp(ω)`` scaled with ``sin θ/θ``, so
+        ``J_ab = B(y)ᵀ (Exp(ω) − c ω ωᵀ) B(n̂)`` with ``c = (1 − sin θ/θ)/θ²`` (series
+        ``1/6 − θ²/120`` below θ = 1e-4) and ``y = x ⊞ δ``; ``J_d = 1``. ``basis`` / ``moved_basis``:
+        ``B`` at ``x`` and at ``x ⊞ δ`` if already computed."""
+        from ..geometry import so3_exp
+
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
-        base = self.retract(x, delta)
-        h = 1e-6
-        E = np.concatenate([np.eye(3), -np.eye(3)]) * h                     # (6, 3)
-        lead = delta.shape[:-1]
-        moved = self.retract(x[..., None, :], delta[..., None, :] + E)      # (..., 6, 4)
-        d = self.local(moved, np.broadcast_to(base[..., None, :], (*lead, 6, 4)))
-        return np.swapaxes((d[..., :3, :] - d[..., 3:, :]) / (2.0 * h), -1, -2)
+        B = self.basis(x) if basis is None else basis
+        v = np.einsum("...ij,...j->...i", B, delta[..., :2])
+        n = x[..., :3]
+        w = np.cross(n, v)
+        th = np.sqrt(np.sum(v * v, axis=-1))
+        small = th < 1e-4
+        ts = np.where(small, 1.0, th)
+        c = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (1.0 - np.sin(ts) / ts) / ts**2)
+        G = so3_exp(w) - c[..., None, None] * (w[..., :, None] * w[..., None, :])
+        if moved_basis is None:
+            moved_basis = self.basis(sphere_exp(n, v))
+        J = np.zeros((*delta.shape[:-1], 3, 3))
+        J[..., :2, :2] = np.swapaxes(moved_basis, -1, -2) @ G @ B
+        J[..., 2, 2] = 1.0
+        return J

@@ -42,12 +42,18 @@ from ..errors import ParameterError
 from ..geometry import (
     matrix_to_quaternion,
     matrix_to_rpy,
-    quaternion_to_matrix,
     relative_pose,
     rpy_to_matrix,
     wrap_angle,
 )
-from .manifolds import OrientedPlane, RotationTranslation, quaternion_product, skew, tangent_basis
+from .manifolds import (
+    OrientedPlane,
+    RotationTranslation,
+    quaternion_product,
+    skew,
+    tangent_basis,
+    unit_quaternion_matrix,
+)
 
 Array = NDArray[np.float64]
 
@@ -67,7 +73,7 @@ def vehicle_rotation(xv: ArrayLike) -> Array:
     (7, the unit quaternion of :class:`~sigmaslam.slam.manifolds.RotationTranslation`)."""
     xv = np.asarray(xv, dtype=float)
     if xv.shape[-1] == RotationTranslation.mean_size:
-        return quaternion_to_matrix(xv[..., 3:7])
+        return unit_quaternion_matrix(xv[..., 3:7])
     return rpy_to_matrix(xv[..., 3:6])
 
 
@@ -199,11 +205,13 @@ class ManifoldMotion:
         xv = np.asarray(xv, dtype=float)
         u = np.asarray(u, dtype=float)
         q = xv[..., 3:7]
-        p = xv[..., :3] + np.einsum("...ij,...j->...i", quaternion_to_matrix(q), u[..., :3])
+        p = xv[..., :3] + np.einsum("...ij,...j->...i", unit_quaternion_matrix(q), u[..., :3])
         qk = quaternion_product(q, rpy_to_quaternion(u[..., 3:6]))
-        qk = qk / np.sqrt(np.sum(qk * qk, axis=-1, keepdims=True))
-        lead = np.broadcast_shapes(p.shape[:-1], qk.shape[:-1])
-        return np.concatenate([np.broadcast_to(p, (*lead, 3)), np.broadcast_to(qk, (*lead, 4))], axis=-1)
+        qk *= 1.0 / np.sqrt(np.sum(qk * qk, axis=-1, keepdims=True))
+        if p.shape[:-1] != qk.shape[:-1]:
+            lead = np.broadcast_shapes(p.shape[:-1], qk.shape[:-1])
+            p, qk = np.broadcast_to(p, (*lead, 3)), np.broadcast_to(qk, (*lead, 4))
+        return np.concatenate([p, qk], axis=-1)
 
     @staticmethod
     def initial_mean(pose: ArrayLike) -> Array:
