@@ -437,3 +437,39 @@ def test_plane_transport_is_the_jacobian_of_the_change_of_chart():
         e[j] = h
         col = (M.local(M.retract(x, d + e), y) - M.local(M.retract(x, d - e), y)) / (2 * h)
         assert np.allclose(J[:, :, j], col, atol=FD_TOL)
+
+
+def test_scale_state_is_learned_from_the_planes():
+    """An odometer that reads 2.5 % long, three orthogonal walls and the floor: the scale state of
+    ``manifold-scale`` converges to 0.025 within four of its own posterior standard deviations, and
+    with s = 0 the motion is that of ``manifold``."""
+    from sigmaslam.slam.planes import ScaledManifoldMotion
+
+    motion = ScaledManifoldMotion(walk=1e-4)
+    x7 = ManifoldMotion.initial_mean(np.eye(4))
+    u = np.r_[0.4, 0.1, 0.0, 0.0, 0.0, 0.05]
+    assert np.allclose(motion(np.r_[x7, 0.0], u)[:7], ManifoldMotion()(x7, u), atol=MAP_TOL)
+    m, o, a = make_plane_models("manifold-scale", 1e-4)
+    engine = SlamEngine(make_rule("ukf"), m, o, a)
+    state = SlamState.initial(m.initial_mean(np.eye(4)), np.diag([1e-6] * 3 + [1e-8] * 3 + [0.05**2]))
+    planes = np.array([[1.0, 0.0, 0.0, -20.0], [0.0, 1.0, 0.0, -15.0], [0.0, 0.0, 1.0, 1.5],
+                       [np.cos(0.3), np.sin(0.3), 0.0, 12.0]])
+    rng = np.random.default_rng(16)
+    T = np.eye(4)
+    R = np.diag([1e-6] * 3 + [1e-4])
+    for k in range(40):
+        dT = np.eye(4)
+        dT[:3, :3] = rpy_to_matrix(np.array([0.0, 0.0, 0.03]))
+        dT[:3, 3] = [0.3, 0.0, 0.0]
+        T = T @ dT
+        u = np.r_[1.025 * dT[:3, 3], 0.0, 0.0, 0.03] + rng.normal(0, 1e-3, 6) * [1, 1, 1, 0.1, 0.1, 0.1]
+        engine.predict(state, u, np.diag([1e-6] * 3 + [1e-8] * 3))
+        z = o(ManifoldMotion.initial_mean(T), planes)
+        z[:, 3] += rng.normal(0, 1e-2, 4)
+        if k == 0:
+            engine.augment(state, [0, 1, 2, 3], z, np.broadcast_to(R, (4, 4, 4)))
+        else:
+            engine.update(state, [0, 1, 2, 3], z, np.broadcast_to(R, (4, 4, 4)))
+    s, sd = state.vehicle[7], math.sqrt(state.vehicle_cov[6, 6])
+    print(f"s = {s:.4f} ± {sd:.4f}")
+    assert sd < 0.01 and abs(s - 0.025) < 4 * sd, (s, sd)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..choices import ALIGNMENTS
+from ..choices import ALIGNMENTS, TANGENT_MOTIONS
 from ..errors import ParameterError
 from ..eval.metrics import (
     PoseError,
@@ -85,7 +85,7 @@ def planar_metrics(result, align: str | None = None) -> dict:
     x_true = pose_to_state(truth)
     try:
         eps = pose_nees(result.x_vehicle, x_true, result.P_vehicle,
-                        tangent=result.settings.get("motion") == "manifold")
+                        tangent=result.settings.get("motion") in TANGENT_MOTIONS)
     except Exception:  # a covariance that is not PD: report NaN rather than fail the run
         eps = np.full(len(ep), np.nan)
     out = {

@@ -65,6 +65,9 @@ class NoiseSettings:
         distance_floor: floor on the standard deviation of d (m).
         initial_sigma: standard deviation of the first pose (position m, angles rad); the map is
             anchored at the first ``.pose``.
+        odometry_scale_sigma: ``motion = "manifold-scale"``: prior standard deviation of the
+            odometer's scale error ``s`` (it reports ``(1 + s) δp``), mean 0.
+        odometry_scale_walk: ... and its random walk, standard deviation per √m driven.
         slip_inflation, slip_min_planes: slip recovery. When at least ``slip_min_planes`` planes
             miss every gate and no more planes match than miss
             (:class:`~sigmaslam.slam.step.SlipRecovery`), the prediction is redone with ``Q``
@@ -80,6 +83,8 @@ class NoiseSettings:
     level_normal_floor: float = float(np.deg2rad(3.0))
     distance_floor: float = 0.04
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
+    odometry_scale_sigma: float = 0.05
+    odometry_scale_walk: float = 1e-3
     slip_inflation: float = 10.0
     slip_min_planes: int = 2
 
@@ -195,10 +200,10 @@ class PlanarSlam:
     def __init__(self, settings: SlamSettings, initial_pose: Array):
         self.settings = settings
         self.map = PlaneMap()
-        motion, observation, augmentation = make_plane_models(settings.motion)
+        noise = settings.noise
+        motion, observation, augmentation = make_plane_models(settings.motion, noise.odometry_scale_walk)
         engine = SlamEngine(make_rule_for(settings), motion, observation, augmentation, mode=settings.mode,
                             sequential=settings.sequential)
-        noise = settings.noise
         self.stage_seconds: dict[str, float] = {}
         associator = PlaneGating(observation, self.map, settings.association, settings.sensor_range)
         recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes)
@@ -212,7 +217,9 @@ class PlanarSlam:
         step = SlamStep(engine, associator, landmark_map=landmark_map, recovery=recovery, update_policy=guard)
         self.slam_step = time_stages(step, self.stage_seconds)
         sp, sa = noise.initial_sigma
-        P0 = np.diag([sp**2] * 3 + [sa**2] * 3)
+        extra = getattr(motion, "manifold", None)  # odometry-error states after the pose
+        extra = 0 if extra is None else extra.tangent_size - 6
+        P0 = np.diag([sp**2] * 3 + [sa**2] * 3 + [noise.odometry_scale_sigma**2] * extra)
         self.state = SlamState.initial(initial_vehicle_mean(motion, initial_pose), P0)
 
     @property
@@ -242,7 +249,7 @@ class PlanarSlam:
                    "augment": st.get("augment", 0.0) + st.get("manage_map", 0.0), "filter": total}
         constraints = self.constraints(outcome, scan_index, anchor=odometry is None)
         xv = vehicle_rpy_state(self.state.vehicle).copy()
-        return StepRecord(scan_index, xv, self.state.vehicle_cov.copy(),
+        return StepRecord(scan_index, xv, self.state.vehicle_cov[:6, :6].copy(),
                           len(planes), len(outcome.association.matches), len(outcome.new_ids),
                           len(self.state.landmark_ids), self.decisions(outcome, z, R, planes), timings,
                           constraints, outcome.nis, outcome.nis_dof, outcome.map_events)
@@ -268,8 +275,8 @@ class PlanarSlam:
         merged = {e["merged"]: e["landmark"] for e in outcome.map_events if e.get("kind") == "merge"}
         ids = [merged.get(lid, lid) for _, lid in outcome.association.matches]  # a match merged away
         normals = np.array([self.state.x[self.state.landmark_slice(lid)][:3] for lid in ids]).reshape(-1, 3)
-        posterior = self.state.vehicle_cov
-        prior = posterior if outcome.vehicle_prior is None else outcome.vehicle_prior  # None: no update
+        posterior = self.state.vehicle_cov[:6, :6]  # the pose (not any odometry-error state)
+        prior = posterior if outcome.vehicle_prior is None else outcome.vehicle_prior[:6, :6]  # None: none
         return plane_constraints(scan, normals, prior, posterior, anchor=anchor)
 
     def landmarks(self) -> dict[int, tuple[Array, Array]]:

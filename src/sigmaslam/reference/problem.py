@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import NDArray
 
+from ..choices import TANGENT_MOTIONS
 from ..geometry import relative_pose
 from ..pipeline.planar import NoiseSettings
 from ..slam.planes import odometry_increment
@@ -158,5 +159,5 @@ def planar_problem(
         plane_z=np.array([m[2] for m in meas], dtype=float).reshape(-1, 4),
         plane_noise=np.array([m[3] for m in meas], dtype=float).reshape(-1, 4, 4),
         initial_poses=init.copy(), initial_landmarks=landmarks, association=association,
-        dropped=dict(dropped or {}), prior_on_tangent=settings.get("motion") == "manifold",
+        dropped=dict(dropped or {}), prior_on_tangent=settings.get("motion") in TANGENT_MOTIONS,
     )

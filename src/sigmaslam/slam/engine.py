@@ -212,9 +212,14 @@ class SlamEngine:
 
         delta = np.zeros((*state.x.shape[:-1], state.tangent_dim))
         add = additive_noise
-        if full and additive_noise is not None:
+        own = getattr(motion, "process_noise", None)  # e.g. the random walk of an odometry-error state
+        if own is not None:
+            extra = own(u)
+            add = extra if add is None else np.asarray(add, dtype=float) + extra
+        if full and add is not None:
+            vehicle_noise = add
             add = np.zeros((state.tangent_dim, state.tangent_dim))
-            add[:nvt, :nvt] = additive_noise
+            add[:nvt, :nvt] = vehicle_noise
         predict(self.rule, delta, state.P, f, u=u, Q=Q, additive_noise=add,
                 indices=None if full else state.vehicle_indices(), health=self.health)
         state.x[..., :nv] = Mv.retract(y0, delta[..., :nvt])
@@ -550,7 +555,11 @@ class SlamEngine:
         jac = getattr(obs, "tangent_jacobian", None)
         if jac is not None:
             Hv, Hm = jac(XV, xm)
-            return np.asarray(Hv, dtype=float), np.asarray(Hm, dtype=float)
+            Hv = np.asarray(Hv, dtype=float)
+            nvt = self.vehicle_manifold.tangent_size
+            if Hv.shape[-1] < nvt:  # vehicle states the observation does not depend on (odometry errors)
+                Hv = np.concatenate([Hv, np.zeros((*Hv.shape[:-1], nvt - Hv.shape[-1]))], axis=-1)
+            return Hv, np.asarray(Hm, dtype=float)
         Mv, Mm = self.vehicle_manifold, self.landmark_manifold
         L = xm.shape[0]
         nv, nl = Mv.tangent_size, Mm.tangent_size

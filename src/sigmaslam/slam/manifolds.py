@@ -215,6 +215,35 @@ class RotationTranslation:
         return unit_quaternion_matrix(np.asarray(x, dtype=float)[..., 3:7])
 
 
+class RotationTranslationScale(RotationTranslation):
+    """The pose with the odometer's scale error: mean ``[p, q, s]`` (8 numbers), tangent
+    ``[δp, δθ, δs]`` (7); the pose part as :class:`RotationTranslation`, ``s = ŝ + δs``."""
+
+    mean_size = 8
+    tangent_size = 7
+
+    def retract(self, x: ArrayLike, delta: ArrayLike) -> Array:
+        x = np.asarray(x, dtype=float)
+        delta = np.asarray(delta, dtype=float)
+        pose = super().retract(x[..., :7], delta[..., :6])
+        s = x[..., 7:8] + delta[..., 6:7]
+        return np.concatenate([pose, np.broadcast_to(s, (*pose.shape[:-1], 1))], axis=-1)
+
+    def local(self, y: ArrayLike, x: ArrayLike) -> Array:
+        y = np.asarray(y, dtype=float)
+        x = np.asarray(x, dtype=float)
+        pose = super().local(y[..., :7], x[..., :7])
+        ds = y[..., 7:8] - x[..., 7:8]
+        return np.concatenate([pose, np.broadcast_to(ds, (*pose.shape[:-1], 1))], axis=-1)
+
+    def transport(self, delta: ArrayLike) -> Array:
+        """``blockdiag(I, J_r(δθ), 1)`` (:meth:`RotationTranslation.transport`)."""
+        delta = np.asarray(delta, dtype=float)
+        J = np.broadcast_to(np.eye(7), (*delta.shape[:-1], 7, 7)).copy()
+        J[..., :6, :6] = super().transport(delta[..., :6])
+        return J
+
+
 # ------------------------------------------------------------------------------------ planes
 
 

@@ -49,6 +49,7 @@ from ..geometry import (
 from .manifolds import (
     OrientedPlane,
     RotationTranslation,
+    RotationTranslationScale,
     quaternion_product,
     skew,
     tangent_basis,
@@ -69,10 +70,11 @@ _EZ = np.array([0.0, 0.0, 1.0])
 
 
 def vehicle_rotation(xv: ArrayLike) -> Array:
-    """``R`` of vehicle means: ``[p, α, β, γ]`` (6 numbers, ``R = Rz(γ)Ry(β)Rx(α)``) or ``[p, q]``
-    (7, the unit quaternion of :class:`~sigmaslam.slam.manifolds.RotationTranslation`)."""
+    """``R`` of vehicle means: ``[p, α, β, γ]`` (6 numbers, ``R = Rz(γ)Ry(β)Rx(α)``) or ``[p, q, …]``
+    (7 or more, the unit quaternion of :class:`~sigmaslam.slam.manifolds.RotationTranslation`
+    followed by any odometry-error states)."""
     xv = np.asarray(xv, dtype=float)
-    if xv.shape[-1] == RotationTranslation.mean_size:
+    if xv.shape[-1] >= RotationTranslation.mean_size:  # [p, q] (and any odometry-error states)
         return unit_quaternion_matrix(xv[..., 3:7])
     return rpy_to_matrix(xv[..., 3:6])
 
@@ -90,8 +92,8 @@ def rpy_to_quaternion(rpy: ArrayLike) -> Array:
 def vehicle_rpy_state(xv: ArrayLike) -> Array:
     """``[p, α, β, γ]`` of vehicle means of either layout (:func:`vehicle_rotation`)."""
     xv = np.asarray(xv, dtype=float)
-    if xv.shape[-1] == RotationTranslation.mean_size:
-        return RotationTranslation.to_rpy_state(xv)
+    if xv.shape[-1] >= RotationTranslation.mean_size:
+        return RotationTranslation.to_rpy_state(xv[..., :7])
     return xv
 
 
@@ -220,19 +222,63 @@ class ManifoldMotion:
         return np.concatenate([T[..., :3, 3], matrix_to_quaternion(T[..., :3, :3])], axis=-1)
 
 
+class ScaledManifoldMotion(ManifoldMotion):
+    """:class:`ManifoldMotion` with the odometer's scale error as a state (``motion = "manifold-scale"``).
+
+    The mean is ``[p, q, s]`` (:class:`~sigmaslam.slam.manifolds.RotationTranslationScale`): the
+    odometer reports ``(1 + s) δp`` for a true translation ``δp`` (wheels that read long), so
+    ``p_k = p_{k-1} + R_{k-1} δp_u / (1 + s)``, ``q_k`` as in :class:`ManifoldMotion` and ``s`` a random
+    walk with variance ``walk² · ‖δp_u‖`` per step (a density: σ per √m driven, :meth:`process_noise`).
+    The planes observe ``s`` through the positions it changes; with a prior ``N(0, σ_s²)`` the
+    filter learns the scale online.
+    """
+
+    name = "manifold-scale"
+    state_size = RotationTranslationScale.mean_size
+    manifold = RotationTranslationScale()
+
+    def __init__(self, walk: float = 1e-3):
+        self.walk = float(walk)
+
+    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
+        xv = np.asarray(xv, dtype=float)
+        u = np.asarray(u, dtype=float)
+        s = xv[..., 7:8]
+        dp = u[..., :3] / (1.0 + s)
+        lead = np.broadcast_shapes(dp.shape[:-1], u.shape[:-1])
+        scaled = np.concatenate([np.broadcast_to(dp, (*lead, 3)), np.broadcast_to(u[..., 3:6], (*lead, 3))],
+                                axis=-1)
+        pose = super().__call__(xv[..., :7], scaled)
+        return np.concatenate([pose, np.broadcast_to(s, (*pose.shape[:-1], 1))], axis=-1)
+
+    def process_noise(self, u: ArrayLike) -> Array:
+        """The scale's random-walk variance of one step, on the 7-D tangent (zero on the pose)."""
+        Q = np.zeros((7, 7))
+        Q[6, 6] = self.walk**2 * float(np.linalg.norm(np.asarray(u, dtype=float)[..., :3]))
+        return Q
+
+    def initial_mean(self, pose: ArrayLike) -> Array:  # type: ignore[override]
+        """``[p, q, 0]`` of a 4×4 pose."""
+        return np.concatenate([ManifoldMotion.initial_mean(pose), [0.0]])
+
+
 def make_motion(name: str):
     """The motion model called ``name``: ``"manifold"`` (default: SO(3) × R³, tangent covariance),
     ``"se3"`` (exact composition on the roll/pitch/yaw vector) or ``"euler"`` (the paper's eq 30)."""
-    models = dict(zip(MOTIONS, (ManifoldMotion, SE3Motion, AdditiveEulerMotion), strict=True))
+    models = dict(zip(MOTIONS, (ManifoldMotion, ScaledManifoldMotion, SE3Motion, AdditiveEulerMotion),
+                      strict=True))
     if name not in models:
         raise ParameterError(f"unknown motion model {name!r}: choose one of {', '.join(MOTIONS)}")
     return models[name]()
 
 
-def make_plane_models(motion: str) -> tuple:
-    """``(motion, observation, augmentation)`` of a formulation: on manifolds for ``"manifold"``
-    (planes on S² × R, 3-D covariance blocks), the 4-D planes of eq 20 for ``"se3"`` and ``"euler"``."""
+def make_plane_models(motion: str, scale_walk: float | None = None) -> tuple:
+    """``(motion, observation, augmentation)`` of a formulation: on manifolds for ``"manifold"`` and
+    ``"manifold-scale"`` (planes on S² × R, 3-D covariance blocks; ``scale_walk`` the latter's
+    random walk), the 4-D planes of eq 20 for ``"se3"`` and ``"euler"``."""
     model = make_motion(motion)
+    if scale_walk is not None and isinstance(model, ScaledManifoldMotion):
+        model.walk = float(scale_walk)
     if isinstance(model, ManifoldMotion):
         return model, ManifoldPlaneObservation(), ManifoldPlaneAugmentation()
     return model, PlaneObservation(), PlaneAugmentation()
