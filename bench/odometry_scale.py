@@ -31,8 +31,8 @@ def main(folder: str, scale: float = 1.025) -> None:
     for u in U:
         corrected.append(corrected[-1] @ u)
     band = chi2_band(6, 1)
-    for name, s in (("as given", seq), (f"translations / {scale}", [
-            dataclasses.replace(item, odometry_pose=pose) for item, pose in zip(seq, corrected, strict=True)])):
+    rescaled = [dataclasses.replace(s, odometry_pose=T_k) for s, T_k in zip(seq, corrected, strict=True)]
+    for name, s in (("as given", seq), (f"translations / {scale}", rescaled)):
         r = run_planar_slam(s, "ekf", settings=SlamSettings(), ground_truth=ds.ground_truth)
         n = np.array(r.metrics["nees"]["per_scan"][1:])
         print(f"{name}: max position error {r.metrics['position_error']['max']:.3f} m, NEES average "
