@@ -317,7 +317,7 @@ class OrientedPlane:
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
         B = self.basis(x) if basis is None else basis
-        v = np.einsum("...ij,...j->...i", B, delta[..., :2])
+        v = B[..., 0] * delta[..., 0:1] + B[..., 1] * delta[..., 1:2]      # B [δa, δb]
         n = sphere_exp(x[..., :3], v)
         return np.concatenate([n, (x[..., 3] + delta[..., 2])[..., None]], axis=-1)
 
@@ -327,8 +327,11 @@ class OrientedPlane:
         x = np.asarray(x, dtype=float)
         B = self.basis(x) if basis is None else basis
         v = sphere_log(y[..., :3], x[..., :3])
-        ab = np.einsum("...ji,...j->...i", B, v)
-        return np.concatenate([ab, (y[..., 3] - x[..., 3])[..., None]], axis=-1)
+        out = np.empty((*np.broadcast_shapes(y.shape, x.shape)[:-1], 3))
+        out[..., 0] = np.sum(B[..., 0] * v, axis=-1)                        # Bᵀ v
+        out[..., 1] = np.sum(B[..., 1] * v, axis=-1)
+        out[..., 2] = y[..., 3] - x[..., 3]
+        return out
 
     def embedding(self, x: ArrayLike, basis: Array | None = None) -> Array:
         """``T = ∂(x ⊞ δ)/∂δ`` at δ = 0 (``(..., 4, 3)`` = blockdiag(B(n̂), 1)): the ambient

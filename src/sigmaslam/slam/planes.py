@@ -307,8 +307,8 @@ class PlaneObservation:
         xm = np.asarray(xm, dtype=float)
         R = vehicle_rotation(xv)
         n_w = xm[..., :3]
-        n_l = np.einsum("...ji,...j->...i", R, n_w)
-        d_l = xm[..., 3] + np.einsum("...i,...i->...", n_w, xv[..., :3])
+        n_l = (n_w[..., None, :] @ R)[..., 0, :]  # Rᵀ n_W, as a row times R (einsum does not use BLAS)
+        d_l = xm[..., 3] + np.sum(n_w * xv[..., :3], axis=-1)
         return np.concatenate([n_l, d_l[..., None]], axis=-1)
 
     def residual(self, a: ArrayLike, b: ArrayLike) -> Array:
