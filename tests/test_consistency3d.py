@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sigmaslam.benchmarks import consistency3d as c3d
+from sigmaslam.benchmarks import world_runs
 from sigmaslam.choices import MOTIONS
 from sigmaslam.errors import ParameterError
 from sigmaslam.pipeline import SlamSettings
@@ -109,8 +110,8 @@ def test_tiny_grid_rows_are_consistent_and_resume_reads_them(tmp_path, monkeypat
     def refuse(*args, **kwargs):
         raise AssertionError("a finished run was run again")
 
-    monkeypatch.setattr(c3d, "generate_world", refuse)
-    monkeypatch.setattr(c3d, "run_planar_slam", refuse)
+    monkeypatch.setattr(world_runs, "generate_world", refuse)
+    monkeypatch.setattr(world_runs, "run_planar_slam", refuse)
     again = c3d.run_grid(grid, out, workers=1)
     assert json.loads((out / "results.json").read_text(encoding="utf-8"))["rows"] == rows
     assert again.split("\n", 1)[1] == text.split("\n", 1)[1]

@@ -34,37 +34,50 @@ whose folder is already complete in ``OUT`` with the same settings is read, not 
 
 from __future__ import annotations
 
-import datetime
 import json
 import os
-import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..choices import MOTIONS, RULE_NAMES
-from ..datasets.registry import open_dataset
-from ..datasets.worlds import WORLDS, default_scans, generate_world
-from ..errors import ParameterError, SigmaslamError
-from ..eval.metrics import chi2_band, paired_difference
-from ..outputs import atomic_output_dir, atomic_write_text, json_safe
-from ..pipeline import SlamSettings, run_planar_slam
-from ..pipeline.outputs import write_run_files
-from ..pipeline.run import extract_all
+from ..datasets.worlds import WORLDS, default_scans
+from ..errors import ParameterError
+from ..eval.metrics import paired_difference
+from ..outputs import atomic_write_text, json_safe
+from ..pipeline import SlamSettings
+from . import world_runs
 from .machine import describe_machine
+from .world_runs import (
+    CONFIDENCE,
+    FIRST_SCAN,
+    NEES_DOF,
+    RUN_FILES,
+    check_names,
+    earlier_sessions,
+    map_jobs,
+    nees_band,
+    nees_numbers,
+    now,
+    parse_list,
+    parse_seeds,
+    read_run,
+    reusable,
+    run_and_write,
+    synthesize_and_extract,
+)
+from .world_runs import fmt as _f
+from .world_runs import stats as _stats
+from .world_runs import table as _table
+
+__all__ = ["CONFIDENCE", "FIRST_SCAN", "NEES_DOF", "RUN_FILES", "Grid", "nees_band", "nees_numbers",
+           "parse_list", "parse_seeds", "reusable", "run_grid", "run_world", "summarize"]
 
 #: the benchmark's name in ``results.json`` (how a resumable ``--out`` folder is recognised)
 NAME = "consistency3d"
-#: the vehicle state's degrees of freedom and the band's confidence (issue 13)
-NEES_DOF = 6
-CONFIDENCE = 0.95
-#: the NEES is counted from this scan on: scan 0 is the anchor, the filter's given first pose (its
-#: error is 0 by construction, an ε of 0 that says nothing about the filter)
-FIRST_SCAN = 1
 #: the issue's lines: NEES inside its band in at least this fraction of the scans, time average in
 FRACTION_GOAL = 0.90
 AVERAGE_GOAL = (2.0, 12.0)
@@ -75,10 +88,6 @@ DEFAULT_FILTERS = ("rspkf", "ekf")
 #: ``--quick``: the first scans of two seeds (when ``--scans`` / ``--seeds`` are not given)
 QUICK_SCANS = 30
 QUICK_SEEDS = (0, 1)
-#: a run folder is complete when it holds these (written last, in one atomic rename)
-RUN_FILES = ("metrics.json", "run.json", "bench.json")
-
-
 @dataclass(frozen=True)
 class Grid:
     """The runs of the benchmark: every world × seed × filter × motion; ``n_scans`` None is each
@@ -93,13 +102,7 @@ class Grid:
     def __post_init__(self) -> None:
         for label, given, known in (("worlds", self.worlds, WORLDS), ("filters", self.filters, RULE_NAMES),
                                     ("motions", self.motions, MOTIONS)):
-            if not given:
-                raise ParameterError(f"--{label}: empty list")
-            bad = [v for v in given if v not in known]
-            if bad:
-                raise ParameterError(f"--{label}: unknown {', '.join(bad)}; choose from {', '.join(known)}")
-            if len(set(given)) != len(given):
-                raise ParameterError(f"--{label}: {', '.join(given)} names one twice")
+            check_names(f"--{label}", given, known)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ParameterError(f"--seeds: need distinct seeds ≥ 0, got {list(self.seeds)}")
         if self.n_scans is not None and self.n_scans < 2:
@@ -115,62 +118,6 @@ class Grid:
         return sorted(pairs, key=lambda p: -self.scans(p[0]))
 
 
-def parse_list(text: str, option: str) -> tuple[str, ...]:
-    """A comma list (``--worlds``, ``--filters``, ``--motions``) as a tuple of lower-case names."""
-    names = tuple(v.strip().lower() for v in text.split(",") if v.strip())
-    if not names:
-        raise ParameterError(f"{option}: empty list {text!r}")
-    return names
-
-
-def parse_seeds(text: str) -> tuple[int, ...]:
-    """``--seeds``: a range ``A-B`` (inclusive), a comma list of seeds and ranges (``0,3,5-7``), or a
-    single number N meaning a count: seeds ``0 … N−1``."""
-    text = text.strip()
-    try:
-        if text.isdigit():
-            n = int(text)
-            if n < 1:
-                raise ParameterError(f"--seeds: a count must be ≥ 1, got {text}")
-            return tuple(range(n))
-        seeds: list[int] = []
-        for part in text.split(","):
-            a, sep, b = part.strip().partition("-")
-            lo, hi = int(a), int(b) if sep else int(a)
-            if hi < lo:
-                raise ParameterError(f"--seeds: empty range {part.strip()!r}")
-            seeds.extend(range(lo, hi + 1))
-    except ValueError:
-        raise ParameterError(f"--seeds: {text!r} is not a count, a range A-B or a comma list") from None
-    return tuple(seeds)
-
-
-def nees_band(dof: int = NEES_DOF, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """The two-sided ``confidence`` band of one run's NEES ε_k ~ χ²(dof):
-    [χ²⁻¹_dof((1 − c)/2), χ²⁻¹_dof((1 + c)/2)] (:func:`~sigmaslam.eval.metrics.chi2_band`, M = 1)."""
-    return chi2_band(dof, 1, confidence)
-
-
-def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
-                 first: int = FIRST_SCAN) -> dict:
-    """Over scans ``first, first + 1, …``: the fraction whose NEES lies in ``band`` (an undefined
-    value, None or NaN, counts as outside), the fractions below it (too cautious) and above it (too
-    confident), the time average of the defined values, how many were undefined, and how many scans
-    were counted."""
-    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
-    finite = np.isfinite(v)
-    inside = finite & (v >= band[0]) & (v <= band[1])
-    below, above = finite & (v < band[0]), finite & (v > band[1])
-
-    def share(mask: np.ndarray) -> float:
-        return float(np.mean(mask)) if v.size else float("nan")
-
-    return {"n_scans": int(v.size), "fraction_inside": share(inside), "fraction_below": share(below),
-            "fraction_above": share(above),
-            "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
-            "undefined": int(np.sum(~finite))}
-
-
 def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str, motion: str) -> Path:
     """``OUT/runs/WORLD-seedS-Nscans/FILTER-MOTION``: where one run's result folder goes."""
     return out / "runs" / f"{world}-seed{seed}-{n_scans}scans" / f"{filter_name}-{motion}"
@@ -181,25 +128,11 @@ def run_settings(filter_name: str, motion: str) -> SlamSettings:
     return replace(SlamSettings(), filter=filter_name, motion=motion)
 
 
-def reusable(folder: Path, settings: SlamSettings) -> bool:
-    """Whether ``folder`` holds a finished run (all of :data:`RUN_FILES`) made with ``settings`` (its
-    ``run.json`` records them): a run of other settings, e.g. after a default changed, is redone."""
-    if not all((folder / f).is_file() for f in RUN_FILES):
-        return False
-    try:
-        stored = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("settings")
-    except ValueError:
-        return False
-    return stored == json_safe(settings.to_dict())
-
-
 def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
     """The table row of one finished run folder (``metrics.json``, ``run.json`` and the benchmark's
     ``bench.json``: world, seed, filter, motion, CPU seconds)."""
     band = nees_band() if band is None else band
-    metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
-    info = json.loads((folder / "run.json").read_text(encoding="utf-8"))
-    bench = json.loads((folder / "bench.json").read_text(encoding="utf-8"))
+    metrics, info, bench = read_run(folder)
     per_scan = metrics["nees"]["per_scan"]
     nees = nees_numbers(per_scan, band)
     health = info.get("covariance_health") or {}
@@ -233,27 +166,12 @@ def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[
     todo = [(f, m) for f in filters for m in motions
             if not reusable(run_folder(out, world, seed, n_scans, f, m), run_settings(f, m))]
     if todo:
-        with tempfile.TemporaryDirectory(prefix=f"{NAME}-{world}-{seed}-") as tmp:
-            folder = generate_world(world, Path(tmp) / world, n_scans, seed, workers=1)
-            dataset = open_dataset(folder)
-            c0 = time.process_time()
-            sequence = extract_all(dataset, workers=0)
-            extract_cpu = time.process_time() - c0
-            truth = dataset.ground_truth
-            for filter_name, motion in todo:
-                settings = run_settings(filter_name, motion)
-                c0 = time.process_time()
-                result = run_planar_slam(sequence, filter_name, settings=settings, ground_truth=truth,
-                                         description=f"{world} seed {seed}", workers=0)
-                cpu = time.process_time() - c0
-                bench = {"benchmark": NAME, "world": world, "seed": seed, "n_scans": n_scans,
-                         "filter": filter_name, "motion": motion, "filter_cpu_seconds": cpu,
-                         "extract_cpu_seconds": extract_cpu, "finished": _now(),
-                         "load_average": list(os.getloadavg())}
-                with atomic_output_dir(run_folder(out, world, seed, n_scans, filter_name, motion)) as tmp_run:
-                    write_run_files(result, tmp_run, figures=False)
-                    text = json.dumps(json_safe(bench), indent=1)
-                    (tmp_run / "bench.json").write_text(text, encoding="utf-8")
+        sequence, truth, extract_cpu = synthesize_and_extract(world, seed, n_scans, NAME)
+        for filter_name, motion in todo:
+            bench = {"benchmark": NAME, "world": world, "seed": seed, "n_scans": n_scans,
+                     "filter": filter_name, "motion": motion, "extract_cpu_seconds": extract_cpu}
+            run_and_write(run_folder(out, world, seed, n_scans, filter_name, motion), sequence, truth,
+                          run_settings(filter_name, motion), f"{world} seed {seed}", bench)
     rows = []
     for f in filters:
         for m in motions:
@@ -263,14 +181,6 @@ def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[
 
 
 # --------------------------------------------------------------------------- summaries
-
-
-def _stats(values: Iterable[float | None]) -> dict:
-    v = np.array([np.nan if x is None else x for x in values], dtype=float)
-    v = v[np.isfinite(v)]
-    if not v.size:
-        return {"mean": float("nan"), "min": float("nan"), "max": float("nan"), "n": 0}
-    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
 
 
 #: the numbers summarized over seeds
@@ -310,15 +220,6 @@ def summarize(rows: Sequence[dict], grid: Grid,
 
 
 # --------------------------------------------------------------------------- tables
-
-
-def _f(v: float | None, fmt: str) -> str:
-    return "–" if v is None or not np.isfinite(v) else format(v, fmt)
-
-
-def _table(head: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _range(s: dict, fmt: str, scale: float = 1.0) -> str:
@@ -383,39 +284,14 @@ def markdown(rows: Sequence[dict], summary: Sequence[dict], paired: Sequence[dic
 def check_out(out: Path) -> None:
     """Raise unless ``out`` is absent, an empty folder, or an earlier ``consistency3d`` folder (it has
     the benchmark's ``results.json``): nothing else is ever written into."""
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise SigmaslamError(f"{out}: exists and is not a folder; choose another output folder")
-    results = out / "results.json"
-    if results.is_file():
-        try:
-            if json.loads(results.read_text(encoding="utf-8")).get("benchmark") == NAME:
-                return
-        except (ValueError, AttributeError):
-            pass
-    elif not any(out.iterdir()):
-        return
-    raise SigmaslamError(f"{out}: refusing to write into it: it is not an earlier {NAME} folder "
-                         "(no results.json of it); choose a new output folder")
-
-
-def _now() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-
-
-def _earlier_sessions(out: Path) -> list[dict]:
-    try:
-        return list(json.loads((out / "results.json").read_text(encoding="utf-8")).get("sessions", []))
-    except (OSError, ValueError):
-        return []
+    world_runs.check_out(out, NAME)
 
 
 def _write(out: Path, grid: Grid, rows: list[dict], sessions: list[dict]) -> None:
     band = nees_band()
     summary, paired = summarize(rows, grid)
     text = markdown(rows, summary, paired, grid, band)
-    sessions[-1].update(finished=_now(), load_average_end=list(os.getloadavg()))
+    sessions[-1].update(finished=now(), load_average_end=list(os.getloadavg()))
     done = {"benchmark": NAME, "machine": describe_machine(), "grid": asdict(grid), "band": list(band),
             "first_scan": FIRST_SCAN, "fraction_goal": FRACTION_GOAL, "average_goal": list(AVERAGE_GOAL),
             "sessions": sessions, "rows": rows, "summary": summary, "paired": paired}
@@ -436,7 +312,7 @@ def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None
     jobs = grid.jobs()
     n_workers = min(len(jobs), os.cpu_count() or 1) if workers is None else max(1, int(workers))
     # every invocation on this folder (a resumed grid has several), with the load when it ran
-    sessions = [*_earlier_sessions(out), {"started": _now(), "workers": n_workers,
+    sessions = [*earlier_sessions(out), {"started": now(), "workers": n_workers,
                                           "load_average_start": list(os.getloadavg())}]
     rows: list[dict] = []
     _write(out, grid, rows, sessions)
@@ -450,15 +326,5 @@ def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None
                      len(jobs), time.perf_counter() - started)
 
     args = [(out, w, s, grid.scans(w), grid.filters, grid.motions) for w, s in jobs]
-    if n_workers == 1:
-        for job, a in zip(jobs, args):
-            finished(job, run_world(*a))
-    else:
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
-            pending = {pool.submit(run_world, *a): job for job, a in zip(jobs, args)}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    finished(pending.pop(fut), fut.result())
+    map_jobs(run_world, args, n_workers, lambda i, new: finished(jobs[i], new))
     return (out / "table.md").read_text(encoding="utf-8")
-

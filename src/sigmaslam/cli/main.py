@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("sigmaslam.cli.demo", "demo",
              "Synthetic campus, all four filters, one self-contained report.html."),
     "report": ("sigmaslam.cli.report", "report",
-               "HTML report of a result folder (run, run --filters, slam2d, sim2d)."),
+               "HTML report of a result folder (run, run --filters, slam2d, sim2d, study3d)."),
     "planes": ("sigmaslam.cli.planes", "planes", "Extract the planes of one scan: planes.json and a figure."),
     "reference": ("sigmaslam.cli.reference", "reference",
                   "Batch smoothing reference (GTSAM) of a finished run."),
@@ -42,6 +42,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "Point-landmark SLAM on a recorded 2D log (docs/formats.md)."),
     "sim2d": ("sigmaslam.cli.sim2d", "sim2d",
               "Monte Carlo study of 2D SLAM on the paper's simulator (§4.1)."),
+    "study3d": ("sigmaslam.cli.study3d", "study3d",
+                "Paired multi-seed planar SLAM study of RSPKF against the other filters, per regime."),
     "synth": ("sigmaslam.cli.synth", "synth",
               "Write a synthetic world (campus, urban, hall): uos scans, ground truth, world.json."),
 }

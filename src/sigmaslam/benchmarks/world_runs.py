@@ -1,0 +1,267 @@
+"""The skeleton shared by the world × seed benchmarks of planar SLAM (``consistency3d``, ``study3d``).
+
+Each of them synthesizes a world × seed once (:func:`synthesize_and_extract`: the world as
+``sigmaslam synth`` writes it, its planes as ``sigmaslam run`` extracts them), runs several
+settings on the same extracted planes (common random numbers) and writes one result folder per run
+(:func:`run_and_write`: ``metrics.json``, ``run.json`` and the benchmark's ``bench.json``, in one
+atomic rename). A folder that is complete and was made with the same settings is read back, not
+run again (:func:`reusable`), so an interrupted benchmark resumes where it stopped. The jobs
+(one world × seed each) run in this process, on a local process pool or on a Dask cluster
+(:func:`map_jobs`). Also here: the command-line list parsers, the one-run NEES band and its
+numbers, the refusal to write into a foreign folder, and the Markdown table helpers.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+
+from ..datasets.registry import open_dataset
+from ..datasets.worlds import generate_world
+from ..errors import ParameterError, SigmaslamError, require
+from ..eval.metrics import chi2_band
+from ..outputs import atomic_output_dir, json_safe
+from ..pipeline import SlamSettings, run_planar_slam
+from ..pipeline.outputs import write_run_files
+from ..pipeline.run import extract_all
+
+#: the vehicle state's degrees of freedom and the band's confidence (issue 13)
+NEES_DOF = 6
+CONFIDENCE = 0.95
+#: the NEES is counted from this scan on: scan 0 is the anchor, the filter's given first pose (its
+#: error is 0 by construction, an ε of 0 that says nothing about the filter)
+FIRST_SCAN = 1
+#: a run folder is complete when it holds these (written last, in one atomic rename)
+RUN_FILES = ("metrics.json", "run.json", "bench.json")
+
+
+def parse_list(text: str, option: str) -> tuple[str, ...]:
+    """A comma list (``--worlds``, ``--filters``, ``--motions``) as a tuple of lower-case names."""
+    names = tuple(v.strip().lower() for v in text.split(",") if v.strip())
+    if not names:
+        raise ParameterError(f"{option}: empty list {text!r}")
+    return names
+
+
+def check_names(option: str, given: Sequence[str], known: Sequence[str]) -> None:
+    """Raise unless ``given`` is a non-empty list of distinct names out of ``known``."""
+    if not given:
+        raise ParameterError(f"{option}: empty list")
+    bad = [v for v in given if v not in known]
+    if bad:
+        raise ParameterError(f"{option}: unknown {', '.join(bad)}; choose from {', '.join(known)}")
+    if len(set(given)) != len(given):
+        raise ParameterError(f"{option}: {', '.join(given)} names one twice")
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``--seeds``: a range ``A-B`` (inclusive), a comma list of seeds and ranges (``0,3,5-7``), or a
+    single number N meaning a count: seeds ``0 … N−1``."""
+    text = text.strip()
+    try:
+        if text.isdigit():
+            n = int(text)
+            if n < 1:
+                raise ParameterError(f"--seeds: a count must be ≥ 1, got {text}")
+            return tuple(range(n))
+        seeds: list[int] = []
+        for part in text.split(","):
+            a, sep, b = part.strip().partition("-")
+            lo, hi = int(a), int(b) if sep else int(a)
+            if hi < lo:
+                raise ParameterError(f"--seeds: empty range {part.strip()!r}")
+            seeds.extend(range(lo, hi + 1))
+    except ValueError:
+        raise ParameterError(f"--seeds: {text!r} is not a count, a range A-B or a comma list") from None
+    return tuple(seeds)
+
+
+def nees_band(dof: int = NEES_DOF, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The two-sided ``confidence`` band of one run's NEES ε_k ~ χ²(dof):
+    [χ²⁻¹_dof((1 − c)/2), χ²⁻¹_dof((1 + c)/2)] (:func:`~sigmaslam.eval.metrics.chi2_band`, M = 1)."""
+    return chi2_band(dof, 1, confidence)
+
+
+def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
+                 first: int = FIRST_SCAN) -> dict:
+    """Over scans ``first, first + 1, …``: the fraction whose NEES lies in ``band`` (an undefined
+    value, None or NaN, counts as outside), the fractions below it (too cautious) and above it (too
+    confident), the time average of the defined values, how many were undefined, and how many scans
+    were counted."""
+    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
+    finite = np.isfinite(v)
+    inside = finite & (v >= band[0]) & (v <= band[1])
+    below, above = finite & (v < band[0]), finite & (v > band[1])
+
+    def share(mask: np.ndarray) -> float:
+        return float(np.mean(mask)) if v.size else float("nan")
+
+    return {"n_scans": int(v.size), "fraction_inside": share(inside), "fraction_below": share(below),
+            "fraction_above": share(above),
+            "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
+            "undefined": int(np.sum(~finite))}
+
+
+# --------------------------------------------------------------------------- runs
+
+
+def reusable(folder: Path, settings: SlamSettings) -> bool:
+    """Whether ``folder`` holds a finished run (all of :data:`RUN_FILES`) made with ``settings`` (its
+    ``run.json`` records them): a run of other settings, e.g. after a default changed, is redone."""
+    if not all((folder / f).is_file() for f in RUN_FILES):
+        return False
+    try:
+        stored = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("settings")
+    except ValueError:
+        return False
+    return stored == json_safe(settings.to_dict())
+
+
+def read_run(folder: Path) -> tuple[dict, dict, dict]:
+    """``metrics.json``, ``run.json`` and ``bench.json`` of a finished run folder."""
+    return tuple(json.loads((folder / name).read_text(encoding="utf-8")) for name in RUN_FILES)
+
+
+def synthesize_and_extract(world: str, seed: int, n_scans: int,
+                           prefix: str) -> tuple[list, np.ndarray, float]:
+    """Synthesize ``world`` × ``seed`` (``n_scans`` scans) in a temporary folder and extract its
+    planes in this process: the :class:`~sigmaslam.pipeline.scans.ScanPlanes` of every scan, the true
+    poses ``(n_scans, 4, 4)`` and the CPU seconds of the extraction."""
+    with tempfile.TemporaryDirectory(prefix=f"{prefix}-{world}-{seed}-") as tmp:
+        folder = generate_world(world, Path(tmp) / world, n_scans, seed, workers=1)
+        dataset = open_dataset(folder)
+        c0 = time.process_time()
+        sequence = extract_all(dataset, workers=0)
+        extract_cpu = time.process_time() - c0
+        truth = np.asarray(dataset.ground_truth, dtype=float)
+    return sequence, truth, extract_cpu
+
+
+def run_and_write(folder: Path, sequence: list, truth: np.ndarray, settings: SlamSettings, description: str,
+                  bench: dict) -> None:
+    """Run planar SLAM with ``settings`` on the extracted ``sequence`` and write its result folder
+    (no figures) with ``bench.json``: ``bench`` plus the filter's CPU seconds, the time it finished
+    and the load average."""
+    c0 = time.process_time()
+    result = run_planar_slam(sequence, settings.filter, settings=settings, ground_truth=truth,
+                             description=description, workers=0)
+    cpu = time.process_time() - c0
+    record = {**bench, "filter_cpu_seconds": cpu, "finished": now(), "load_average": list(os.getloadavg())}
+    with atomic_output_dir(folder) as tmp_run:
+        write_run_files(result, tmp_run, figures=False)
+        (tmp_run / "bench.json").write_text(json.dumps(json_safe(record), indent=1), encoding="utf-8")
+
+
+def map_jobs(func: Callable, args: Sequence[tuple], workers: int, finished: Callable[[int, object], None],
+             dask: str | None = None) -> None:
+    """Call ``func(*a)`` for every ``a`` of ``args`` and ``finished(i, result)`` as each returns (in
+    the order they finish): in this process (``workers`` 1), on a local process pool of ``workers``
+    processes, or on Dask (``dask``: ``"local"`` for a LocalCluster of ``workers`` processes, or a
+    scheduler's address; needs the ``dask`` extra)."""
+    if not args:
+        return
+    if dask is not None:
+        _map_dask(func, args, workers, finished, dask)
+    elif workers <= 1 or len(args) == 1:
+        for i, a in enumerate(args):
+            finished(i, func(*a))
+    else:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(args)))
+        try:
+            pending = {pool.submit(func, *a): i for i, a in enumerate(args)}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    finished(pending.pop(fut), fut.result())
+        except BaseException:  # stop at once: the finished jobs are already written
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+
+
+def _map_dask(func: Callable, args: Sequence[tuple], workers: int, finished, address: str) -> None:
+    distributed = require("dask.distributed", "dask", "running the benchmark on Dask (--dask)")
+    cluster = None
+    if address == "local":
+        cluster = distributed.LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address="127.0.0.1:0")
+        client = distributed.Client(cluster)
+    else:
+        try:
+            client = distributed.Client(address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"--dask: cannot reach the Dask scheduler at {address}: {exc}") from None
+    try:
+        futures = {client.submit(func, *a, pure=False): i for i, a in enumerate(args)}
+        for fut in distributed.as_completed(futures):
+            result = fut.result()
+            fut.release()
+            finished(futures[fut], result)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- folders and tables
+
+
+def check_out(out: Path, name: str) -> None:
+    """Raise unless ``out`` is absent, an empty folder, or an earlier folder of benchmark ``name``
+    (its ``results.json`` says so): nothing else is ever written into."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise SigmaslamError(f"{out}: exists and is not a folder; choose another output folder")
+    results = out / "results.json"
+    if results.is_file():
+        try:
+            if json.loads(results.read_text(encoding="utf-8")).get("benchmark") == name:
+                return
+        except (ValueError, AttributeError):
+            pass
+    elif not any(out.iterdir()):
+        return
+    raise SigmaslamError(f"{out}: refusing to write into it: it is not an earlier {name} folder "
+                         "(no results.json of it); choose a new output folder")
+
+
+def now() -> str:
+    """The current UTC time, ISO 8601 to the second."""
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def earlier_sessions(out: Path) -> list[dict]:
+    """The ``sessions`` (invocations) recorded in ``out/results.json``, none when it is unreadable."""
+    try:
+        return list(json.loads((out / "results.json").read_text(encoding="utf-8")).get("sessions", []))
+    except (OSError, ValueError):
+        return []
+
+
+def stats(values: Iterable[float | None]) -> dict:
+    """Mean, min, max and count of the finite values."""
+    v = np.array([np.nan if x is None else x for x in values], dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"mean": float("nan"), "min": float("nan"), "max": float("nan"), "n": 0}
+    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+
+
+def fmt(v: float | None, spec: str) -> str:
+    """``v`` formatted with ``spec``, or an en dash when it is missing or not finite."""
+    return "–" if v is None or not np.isfinite(v) else format(v, spec)
+
+
+def table(head: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
