@@ -7,12 +7,16 @@
 * ``slam2d`` — ``settings.json`` and ``health.json`` (``sigmaslam slam2d``,
   :func:`sigmaslam.pipeline.slam2d_outputs.write_slam2d_outputs`);
 * ``sim2d`` — ``summary.json`` with ``paired`` differences (``sigmaslam sim2d``,
-  :func:`sigmaslam.sim.study.write_study`).
+  :func:`sigmaslam.sim.study.write_study`);
+* ``study3d`` — ``results.json`` whose ``benchmark`` is ``study3d`` (``sigmaslam study3d``,
+  :mod:`sigmaslam.benchmarks.study3d`).
 
 :func:`folder_report` builds the :class:`~.html.Report` of any of them. The Monte Carlo page shows
 per filter the run-averaged errors and NEES, then every paired difference d̄ = mean_i(ē_i(a) − ē_i(b))
 of the time-averaged position error with its Student-t confidence interval (runs paired by their
-common random numbers), and the summary's verdict on the paper's claim.
+common random numbers), and the summary's verdict on the paper's claim. The planar study's page
+shows the same per regime: the paired differences RSPKF − each filter with their intervals, the
+verdicts, the per-filter errors, NEES and repairs, and its figures.
 """
 
 from __future__ import annotations
@@ -25,9 +29,9 @@ from ..errors import InputError
 from .html import Figure, Report, TableRow, TextTable
 from .planar import planar_report
 
-__all__ = ["FOLDER_KINDS", "folder_kind", "folder_report", "sim2d_report", "slam2d_report"]
+__all__ = ["FOLDER_KINDS", "folder_kind", "folder_report", "sim2d_report", "slam2d_report", "study3d_report"]
 
-FOLDER_KINDS = ("comparison", "run", "slam2d", "sim2d")
+FOLDER_KINDS = ("comparison", "run", "slam2d", "sim2d", "study3d")
 
 
 def _load(path: Path) -> dict:
@@ -47,7 +51,7 @@ def _f(v) -> float:
 
 
 def folder_kind(folder: str | Path) -> str:
-    """``"comparison"``, ``"run"``, ``"slam2d"`` or ``"sim2d"`` (see the module docstring); raises
+    """``"comparison"``, ``"run"``, ``"slam2d"``, ``"sim2d"`` or ``"study3d"`` (module docstring); raises
     :class:`~sigmaslam.errors.InputError` naming what is missing for any other folder."""
     folder = Path(folder)
     if (folder / "comparison.json").exists():
@@ -58,8 +62,11 @@ def folder_kind(folder: str | Path) -> str:
         return "sim2d"
     if (folder / "settings.json").exists() and (folder / "trajectory.tum").exists():
         return "slam2d"
+    if (folder / "results.json").exists() and _load(folder / "results.json").get("benchmark") == "study3d":
+        return "study3d"
     raise InputError(folder, "not a sigmaslam result folder: no comparison.json (run --filters), run.json "
-                             "(run), summary.json (sim2d) or settings.json (slam2d) in it")
+                             "(run), summary.json (sim2d), settings.json (slam2d) or a study3d results.json "
+                             "in it")
 
 
 def folder_report(folder: str | Path, title: str | None = None) -> Report:
@@ -70,6 +77,8 @@ def folder_report(folder: str | Path, title: str | None = None) -> Report:
         return planar_report(folder, title=title)
     if kind == "sim2d":
         return sim2d_report(folder, title=title)
+    if kind == "study3d":
+        return study3d_report(folder, title=title)
     return slam2d_report(folder, title=title)
 
 
@@ -221,4 +230,77 @@ def sim2d_report(folder: str | Path, title: str | None = None) -> Report:
                               "waypoints": len(m.get("waypoints", []))}
     report.settings["filters"] = ", ".join(filters)
     report.settings["steps"] = summary.get("steps")
+    return report
+
+
+# --------------------------------------------------------------------------- study3d
+
+
+def _interval(p: dict) -> str:
+    lo, hi = (_f(v) for v in (p.get("ci") or [math.nan, math.nan])[:2])
+    return f"{_f(p.get('mean')):+.3g} [{lo:+.3g} … {hi:+.3g}]" if math.isfinite(lo) else \
+        f"{_f(p.get('mean')):+.3g} (no interval)"
+
+
+def study3d_report(folder: str | Path, title: str | None = None) -> Report:
+    """The page of a ``sigmaslam study3d`` folder: per regime the paired differences RSPKF − each
+    other filter (time-averaged and max position and rotation error) with their intervals and
+    verdicts, the per-filter errors, NEES and covariance repairs, the finding and the figures."""
+    folder = Path(folder)
+    results = _load(folder / "results.json")
+    summary = results.get("summary")
+    if not isinstance(summary, list):
+        raise InputError(folder / "results.json", "has no 'summary' list (not a study3d folder?)")
+    grid = results.get("grid", {})
+    seeds, worlds = grid.get("seeds") or [], grid.get("worlds") or []
+    scans = grid.get("n_scans") or "all"
+    report = Report(title=title or "sigmaslam: planar SLAM study of RSPKF against the other filters",
+                    subtitle=f"{', '.join(worlds)} × {len(seeds)} seeds, {scans} scans, "
+                             f"{len(summary)} regimes")
+    report.paragraphs.append(
+        "For one world × seed every filter and regime saw the same scans and extracted planes; a regime "
+        "transforms the odometry, the planes or the settings. Each difference d̄ = mean over the world × "
+        "seed pairs of (RSPKF − filter) comes with its 95% Student-t interval: an interval that contains 0 "
+        "is no evidence of a difference.")
+    metrics = [("position_error_mean", "time-avg pos. [m]"), ("position_error_max", "max pos. [m]"),
+               ("rotation_error_mean_deg", "time-avg rot. [°]"), ("rotation_error_max_deg", "max rot. [°]")]
+    rows, per = [], []
+    for s in summary:
+        paired = s.get("paired", {})
+        first = paired.get(metrics[0][0], [])
+        for i, p in enumerate(first):
+            cells = [_interval((paired.get(k) or [{}] * len(first))[i]) for k, _ in metrics]
+            rows.append([str(s.get("regime")), f"RSPKF − {str(p.get('name_b', '?')).upper()}", *cells,
+                         str(p.get("n", "?"))])
+        for name, e in (s.get("filters") or {}).items():
+            per.append([str(s.get("regime")), name.upper(), str(e.get("runs", "?")),
+                        *(f"{_f(e.get(k, {}).get('mean')):.3f}" for k in ("position_error_mean",
+                                                                           "position_error_max")),
+                        f"{_f(e.get('rotation_error_max_deg', {}).get('mean')):.2f}",
+                        f"{_f(e.get('nees_time_average', {}).get('mean')):.2f}",
+                        f"{100 * _f(e.get('nees_fraction_inside', {}).get('mean')):.0f}%",
+                        f"{_f(e.get('covariance_repairs', {}).get('mean')):.1f}"])
+        report.verdicts.append(f"{s.get('regime')}: {s.get('verdict', '')}")
+    report.tables.append(TextTable(
+        title="Paired differences per regime (d̄ and 95% interval)",
+        header=["regime", "pair", *(label for _, label in metrics), "pairs"], rows=rows,
+        caption="< 0: RSPKF lower. Per-run time averages and maxima over the scans, paired by world and "
+                "seed."))
+    report.tables.append(TextTable(
+        title="Per filter (means over the runs)",
+        header=["regime", "filter", "runs", "time-avg pos. [m]", "max pos. [m]", "max rot. [°]", "NEES avg",
+                "NEES in band", "cov. repairs"], rows=per,
+        caption="NEES: time average of the 6-dof vehicle NEES and the share of scans in its one-run 95% "
+                "band."))
+    if results.get("finding"):
+        report.verdicts.insert(0, str(results["finding"]))
+    figures = [("figures/paired_rspkf_ukf.png", "RSPKF − UKF per regime with its 95% paired interval.")]
+    figures += [(f"figures/bands_{s.get('regime')}.png",
+                 f"{s.get('regime')}: position and rotation error against the scan, median over the seeds "
+                 "and 5-95% band per filter (the paper's Figs 6-7).") for s in summary]
+    report.figures += _figures(folder, figures)
+    report.settings = {"worlds": ", ".join(worlds), "seeds": len(seeds), "scans": scans,
+                       "filters": ", ".join(grid.get("filters") or []),
+                       **{f"regime.{k}": v.get("description", "") if isinstance(v, dict) else v
+                          for k, v in (results.get("regimes") or {}).items()}}
     return report
