@@ -12,14 +12,13 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
-from .study3d import REFERENCE, StudyGrid
+if TYPE_CHECKING:  # the study calls this module: no import of it at run time
+    from .study3d import StudyGrid
 
 COLORS = {"ekf": "tab:gray", "ukf": "tab:blue", "ckf": "tab:green", "rspkf": "tab:red"}
 PANELS = (("position_error_mean", "time-averaged position error [m]"),
@@ -28,9 +27,11 @@ PANELS = (("position_error_mean", "time-averaged position error [m]"),
 
 
 def paired_figure(summary: Sequence[dict], path: Path, other: str = "ukf") -> Path | None:
-    """``path``: RSPKF − ``other`` per regime with its interval, one panel per metric of :data:`PANELS`."""
+    """``path``: RSPKF − ``other`` per regime with its 95 % interval, one panel per metric of
+    :data:`PANELS`."""
     names = [s["regime"] for s in summary]
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.6), squeeze=False)
+    fig = Figure(figsize=(4.2 * len(PANELS), 3.6))
+    axes = fig.subplots(1, len(PANELS), squeeze=False)
     drawn = False
     for ax, (key, label) in zip(axes[0], PANELS):
         x, mean, lo, hi = [], [], [], []
@@ -44,16 +45,14 @@ def paired_figure(summary: Sequence[dict], path: Path, other: str = "ukf") -> Pa
             hi.append(p["ci"][1] - p["mean"])
         if x:
             drawn = True
-            ax.errorbar(x, mean, yerr=[lo, hi], fmt="o", color=COLORS[REFERENCE], capsize=3)
+            ax.errorbar(x, mean, yerr=[lo, hi], fmt="o", color=COLORS["rspkf"], capsize=3)
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
         ax.set_title(f"RSPKF − {other.upper()}: {label}", fontsize=9)
     if not drawn:
-        plt.close(fig)
         return None
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -72,7 +71,8 @@ def _curves(out: Path, rows: Sequence[dict], regime: str, world: str,
 def bands_figure(out: Path, grid: StudyGrid, rows: Sequence[dict], regime: str, path: Path) -> Path | None:
     """``path``: the paper's Figs 6-7 for ``regime``: per world (rows) position and rotation error
     against the scan, per filter the median over the seeds and the 5-95 % band."""
-    fig, axes = plt.subplots(len(grid.worlds), 2, figsize=(10, 3.2 * len(grid.worlds)), squeeze=False)
+    fig = Figure(figsize=(10, 3.2 * len(grid.worlds)))
+    axes = fig.subplots(len(grid.worlds), 2, squeeze=False)
     drawn = False
     for row, world in zip(axes, grid.worlds):
         for f in grid.filters:
@@ -92,13 +92,11 @@ def bands_figure(out: Path, grid: StudyGrid, rows: Sequence[dict], regime: str, 
             ax.grid(alpha=0.3)
         row[0].legend(fontsize=8)
     if not drawn:
-        plt.close(fig)
         return None
     fig.suptitle(f"{regime}: median over {len(grid.seeds)} seeds and 5-95 % band (paper Figs 6-7)",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
