@@ -38,7 +38,7 @@ SOURCE = Path(sigmaslam.__file__).resolve().parent
 LAYERS: tuple[tuple[str, frozenset[str]], ...] = (
     # errors, named choices, configuration machinery, dense linear algebra, rotations
     ("base", frozenset({"", "errors", "choices", "config", "linalg", "geometry", "quantiles"})),
-    ("support", frozenset({"compiled", "outputs"})),  # optional numba kernels; result folders, JSON
+    ("support", frozenset({"compiled", "outputs", "jobs"})),  # numba kernels; result folders, JSON; job pools
     ("gaussian", frozenset({"gaussian"})),  # moment-matching rules
     ("filter", frozenset({"filter"})),  # predict / update / augment on (x, P) and index blocks
     ("slam", frozenset({"slam"})),  # state layout, engine, association, models

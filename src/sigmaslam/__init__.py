@@ -12,7 +12,7 @@ Layers, lowest last; a module imports only from its own layer or lower ones (the
     slam                       state layout, engine, association, plane map, 2D and 3D models
     filter                     predict / update / augment on (x, P) and index blocks
     gaussian                   moment-matching rules: EKF, UKF, CKF, stochastic integration
-    compiled, outputs          optional numba kernels; atomic result folders, JSON, versions
+    compiled, outputs, jobs    optional numba kernels; atomic result folders, JSON, versions; job pools
     errors, choices, config    exceptions; named choices defined once; typed configuration trees
     linalg, geometry           safe Cholesky, PD repair; rotations, frames, planes
     quantiles                  χ² and Student-t quantiles from scipy.special (not scipy.stats: slow)

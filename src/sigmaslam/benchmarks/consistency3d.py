@@ -47,6 +47,7 @@ from ..choices import MOTIONS, RULE_NAMES
 from ..datasets.worlds import WORLDS, default_scans
 from ..errors import ParameterError
 from ..eval.metrics import paired_difference
+from ..jobs import run_jobs
 from ..outputs import atomic_write_text, json_safe
 from ..pipeline import SlamSettings
 from . import world_runs
@@ -58,7 +59,6 @@ from .world_runs import (
     RUN_FILES,
     check_names,
     earlier_sessions,
-    map_jobs,
     nees_band,
     nees_numbers,
     now,
@@ -326,5 +326,5 @@ def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None
                      len(jobs), time.perf_counter() - started)
 
     args = [(out, w, s, grid.scans(w), grid.filters, grid.motions) for w, s in jobs]
-    map_jobs(run_world, args, n_workers, lambda i, new: finished(jobs[i], new))
+    run_jobs(run_world, args, lambda i, new: finished(jobs[i], new), n_workers)
     return (out / "table.md").read_text(encoding="utf-8")

@@ -52,6 +52,7 @@ from ..datasets.worlds import WORLDS, default_scans
 from ..errors import ParameterError
 from ..eval.metrics import paired_difference
 from ..geometry import integrate_increments, make_pose, odometry_increments, so3_exp
+from ..jobs import run_jobs
 from ..outputs import atomic_write_text, json_safe
 from ..pipeline import SlamSettings
 from ..pipeline.scans import ScanPlanes
@@ -63,7 +64,6 @@ from .world_runs import (
     check_names,
     earlier_sessions,
     fmt,
-    map_jobs,
     nees_band,
     nees_numbers,
     now,
@@ -459,7 +459,7 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int | None 
             progress(f"{jobs[i][0]} seed {jobs[i][1]}", done[0], len(jobs), time.perf_counter() - started)
 
     args = [(out, w, s, grid.scans(w), grid.filters, grid.regimes) for w, s in jobs]
-    map_jobs(run_world, args, n_workers, finished, dask)
+    run_jobs(run_world, args, finished, n_workers, dask, purpose="running study3d on Dask (--dask)")
     summary = _write(out, grid, rows, sessions)
     if figures:
         from .study3d_figures import draw_figures  # matplotlib: only when figures are drawn

@@ -6,8 +6,8 @@ settings on the same extracted planes (common random numbers) and writes one res
 (:func:`run_and_write`: ``metrics.json``, ``run.json`` and the benchmark's ``bench.json``, in one
 atomic rename). A folder that is complete and was made with the same settings is read back, not
 run again (:func:`reusable`), so an interrupted benchmark resumes where it stopped. The jobs
-(one world × seed each) run in this process, on a local process pool or on a Dask cluster
-(:func:`map_jobs`). Also here: the command-line list parsers, the one-run NEES band and its
+(one world × seed each) run through :func:`sigmaslam.jobs.run_jobs` (in this process, on a local
+process pool or on Dask). Also here: the command-line list parsers, the one-run NEES band and its
 numbers, the refusal to write into a foreign folder, and the Markdown table helpers.
 """
 
@@ -18,15 +18,14 @@ import json
 import os
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..datasets.registry import open_dataset
 from ..datasets.worlds import generate_world
-from ..errors import ParameterError, SigmaslamError, require
+from ..errors import ParameterError, SigmaslamError
 from ..eval.metrics import chi2_band
 from ..outputs import atomic_output_dir, json_safe
 from ..pipeline import SlamSettings, run_planar_slam
@@ -158,57 +157,6 @@ def run_and_write(folder: Path, sequence: list, truth: np.ndarray, settings: Sla
     with atomic_output_dir(folder) as tmp_run:
         write_run_files(result, tmp_run, figures=False)
         (tmp_run / "bench.json").write_text(json.dumps(json_safe(record), indent=1), encoding="utf-8")
-
-
-def map_jobs(func: Callable, args: Sequence[tuple], workers: int, finished: Callable[[int, object], None],
-             dask: str | None = None) -> None:
-    """Call ``func(*a)`` for every ``a`` of ``args`` and ``finished(i, result)`` as each returns (in
-    the order they finish): in this process (``workers`` 1), on a local process pool of ``workers``
-    processes, or on Dask (``dask``: ``"local"`` for a LocalCluster of ``workers`` processes, or a
-    scheduler's address; needs the ``dask`` extra)."""
-    if not args:
-        return
-    if dask is not None:
-        _map_dask(func, args, workers, finished, dask)
-    elif workers <= 1 or len(args) == 1:
-        for i, a in enumerate(args):
-            finished(i, func(*a))
-    else:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(args)))
-        try:
-            pending = {pool.submit(func, *a): i for i, a in enumerate(args)}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    finished(pending.pop(fut), fut.result())
-        except BaseException:  # stop at once: the finished jobs are already written
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
-
-
-def _map_dask(func: Callable, args: Sequence[tuple], workers: int, finished, address: str) -> None:
-    distributed = require("dask.distributed", "dask", "running the benchmark on Dask (--dask)")
-    cluster = None
-    if address == "local":
-        cluster = distributed.LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address="127.0.0.1:0")
-        client = distributed.Client(cluster)
-    else:
-        try:
-            client = distributed.Client(address, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"--dask: cannot reach the Dask scheduler at {address}: {exc}") from None
-    try:
-        futures = {client.submit(func, *a, pure=False): i for i, a in enumerate(args)}
-        for fut in distributed.as_completed(futures):
-            result = fut.result()
-            fut.release()
-            finished(futures[fut], result)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 # --------------------------------------------------------------------------- folders and tables

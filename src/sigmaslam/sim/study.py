@@ -20,17 +20,15 @@ import hashlib
 import json
 import os
 import tempfile
-import threading
-import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError, require
+from ..errors import ParameterError
 from ..eval.crlb import rmse_to_bound
+from ..jobs import run_jobs
 from ..outputs import json_safe
 from ..slam.association import ASSOCIATIONS
 from ..slam.engine import MODES
@@ -176,71 +174,11 @@ def run_study(
         if on_chunk:
             on_chunk(result, False)
 
-    if not todo:
-        pass
-    elif dask is not None:
-        _run_dask(todo, dask, workers, finished)
-    elif workers <= 1 or len(todo) == 1:
-        for t in todo:
-            finished(t, run_chunk(t))
-    else:
-        _run_pool(todo, min(workers, len(todo)), finished)
+    run_jobs(run_chunk, [(t,) for t in todo], lambda i, result: finished(todo[i], result), workers=workers,
+             dask=dask, keys=[f"sigmaslam-{t.key}" for t in todo],
+             purpose="running the Monte Carlo study on Dask")
     merged = merge_chunks(results)
     return path, {f: merged[f] for f in settings.filters}
-
-
-def _exit_with_parent() -> None:
-    """Pool worker initializer: end the worker once the study process is gone (say SIGKILLed);
-    otherwise it would wait for work forever."""
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="sigmaslam-parent-watch", daemon=True).start()
-
-
-def _run_pool(todo: Sequence[ChunkTask], workers: int, finished) -> None:
-    """Chunks on a local process pool. On an interruption or error the queued chunks are cancelled
-    and the workers stopped at once (finished chunks are already checkpointed)."""
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_exit_with_parent)
-    try:
-        futures = {pool.submit(run_chunk, t): t for t in todo}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
-    except BaseException:
-        processes = list(getattr(pool, "_processes", {}).values())  # not public: stop running chunks
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            proc.terminate()
-        raise
-    pool.shutdown()
-
-
-def _run_dask(todo: Sequence[ChunkTask], address: str, workers: int, finished) -> None:
-    distributed = require("dask.distributed", "dask", "running the Monte Carlo study on Dask")
-    cluster = None
-    if address == "local":
-        cluster = distributed.LocalCluster(n_workers=max(1, workers), threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address="127.0.0.1:0")
-        client = distributed.Client(cluster)
-    else:
-        try:
-            client = distributed.Client(address, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
-    try:
-        futures = {client.submit(run_chunk, t, pure=False, key=f"sigmaslam-{t.key}"): t for t in todo}
-        for fut in distributed.as_completed(futures):
-            result = fut.result()
-            fut.release()  # else a worker lost later makes the cluster recompute this finished chunk
-            finished(futures[fut], result)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 # --------------------------------------------------------------------------- outputs
