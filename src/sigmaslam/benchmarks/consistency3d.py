@@ -44,8 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..choices import MOTIONS, RULE_NAMES
-from ..datasets.worlds import WORLDS, default_scans
-from ..errors import ParameterError
+from ..datasets.worlds import WORLDS
 from ..eval.metrics import paired_difference
 from ..jobs import run_jobs
 from ..outputs import atomic_write_text, json_safe
@@ -57,6 +56,7 @@ from .world_runs import (
     FIRST_SCAN,
     NEES_DOF,
     RUN_FILES,
+    WorldSeedGrid,
     check_names,
     earlier_sessions,
     nees_band,
@@ -89,7 +89,7 @@ DEFAULT_FILTERS = ("rspkf", "ekf")
 QUICK_SCANS = 30
 QUICK_SEEDS = (0, 1)
 @dataclass(frozen=True)
-class Grid:
+class Grid(WorldSeedGrid):
     """The runs of the benchmark: every world × seed × filter × motion; ``n_scans`` None is each
     world's whole route (:func:`~sigmaslam.datasets.worlds.default_scans`)."""
 
@@ -100,22 +100,9 @@ class Grid:
     n_scans: int | None = None
 
     def __post_init__(self) -> None:
-        for label, given, known in (("worlds", self.worlds, WORLDS), ("filters", self.filters, RULE_NAMES),
-                                    ("motions", self.motions, MOTIONS)):
-            check_names(f"--{label}", given, known)
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
-            raise ParameterError(f"--seeds: need distinct seeds ≥ 0, got {list(self.seeds)}")
-        if self.n_scans is not None and self.n_scans < 2:
-            raise ParameterError(f"--scans: need at least 2 scans, got {self.n_scans}")
-
-    def scans(self, world: str) -> int:
-        """The number of scans of ``world`` in this grid."""
-        return default_scans(world) if self.n_scans is None else self.n_scans
-
-    def jobs(self) -> list[tuple[str, int]]:
-        """The world × seed pairs, longest world first (so parallel workers finish together)."""
-        pairs = [(w, s) for w in self.worlds for s in self.seeds]
-        return sorted(pairs, key=lambda p: -self.scans(p[0]))
+        self.check_worlds_seeds_scans()
+        check_names("--filters", self.filters, RULE_NAMES)
+        check_names("--motions", self.motions, MOTIONS)
 
 
 def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str, motion: str) -> Path:

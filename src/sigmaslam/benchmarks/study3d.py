@@ -48,7 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from ..choices import RULE_NAMES
 from ..datasets.odometry_errors import OdometryErrorModel
-from ..datasets.worlds import WORLDS, default_scans
+from ..datasets.worlds import WORLDS
 from ..errors import ParameterError
 from ..eval.metrics import paired_difference
 from ..geometry import integrate_increments, make_pose, odometry_increments, so3_exp
@@ -61,6 +61,7 @@ from . import world_runs
 from .machine import describe_machine
 from .world_runs import (
     CONFIDENCE,
+    WorldSeedGrid,
     check_names,
     earlier_sessions,
     fmt,
@@ -157,7 +158,7 @@ METRICS = (("position_error_mean", "time-averaged position error", "m"),
 
 
 @dataclass(frozen=True)
-class StudyGrid:
+class StudyGrid(WorldSeedGrid):
     """The runs of the study: every world × seed × regime × filter (``n_scans`` None: whole routes)."""
 
     worlds: tuple[str, ...] = tuple(WORLDS)
@@ -167,24 +168,12 @@ class StudyGrid:
     n_scans: int | None = None
 
     def __post_init__(self) -> None:
-        check_names("--worlds", self.worlds, WORLDS)
+        self.check_worlds_seeds_scans()
         check_names("--filters", self.filters, RULE_NAMES)
         check_names("--regimes", self.regimes, tuple(REGIMES))
         if REFERENCE not in self.filters or len(self.filters) < 2:
             raise ParameterError(f"--filters: the study compares rspkf with other filters; got "
                                  f"{','.join(self.filters)}")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
-            raise ParameterError(f"--seeds: need distinct seeds ≥ 0, got {list(self.seeds)}")
-        if self.n_scans is not None and self.n_scans < 2:
-            raise ParameterError(f"--scans: need at least 2 scans, got {self.n_scans}")
-
-    def scans(self, world: str) -> int:
-        """The number of scans of ``world`` in this grid."""
-        return default_scans(world) if self.n_scans is None else self.n_scans
-
-    def jobs(self) -> list[tuple[str, int]]:
-        """The world × seed pairs, longest world first (so parallel workers finish together)."""
-        return sorted(((w, s) for w in self.worlds for s in self.seeds), key=lambda p: -self.scans(p[0]))
 
     def n_runs(self) -> int:
         """How many distinct filter runs the grid makes (runs shared with ``base`` counted once)."""

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..datasets.registry import open_dataset
-from ..datasets.worlds import generate_world
+from ..datasets.worlds import WORLDS, default_scans, generate_world
 from ..errors import ParameterError, SigmaslamError
 from ..eval.metrics import chi2_band
 from ..outputs import atomic_output_dir, json_safe
@@ -107,6 +107,43 @@ def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
             "fraction_above": share(above),
             "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
             "undefined": int(np.sum(~finite))}
+
+
+def parse_scans(text: str) -> int | None:
+    """``--scans``: a number of scans, or ``all`` / ``route`` (None: each world's whole route)."""
+    if text.strip().lower() in ("all", "route"):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ParameterError(f"--scans: {text!r} is not a number of scans or 'all'") from None
+
+
+class WorldSeedGrid:
+    """What the grids of these benchmarks share (a mixin of their frozen dataclasses, which hold
+    ``worlds``, ``seeds`` and ``n_scans``): the checks of the seeds and the number of scans, the
+    scans of a world and the world × seed jobs."""
+
+    worlds: tuple[str, ...]
+    seeds: tuple[int, ...]
+    n_scans: int | None
+
+    def check_worlds_seeds_scans(self) -> None:
+        """Raise unless the worlds are known, the seeds distinct and ≥ 0, and ``n_scans`` None or ≥ 2."""
+        check_names("--worlds", self.worlds, WORLDS)
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ParameterError(f"--seeds: need distinct seeds ≥ 0, got {list(self.seeds)}")
+        if self.n_scans is not None and self.n_scans < 2:
+            raise ParameterError(f"--scans: need at least 2 scans, got {self.n_scans}")
+
+    def scans(self, world: str) -> int:
+        """The number of scans of ``world`` in this grid."""
+        return default_scans(world) if self.n_scans is None else self.n_scans
+
+    def jobs(self) -> list[tuple[str, int]]:
+        """The world × seed pairs, longest world first (so parallel workers finish together)."""
+        pairs = [(w, s) for w in self.worlds for s in self.seeds]
+        return sorted(pairs, key=lambda p: -self.scans(p[0]))
 
 
 # --------------------------------------------------------------------------- runs

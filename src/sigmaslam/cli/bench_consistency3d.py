@@ -10,17 +10,6 @@ import click
 from ..choices import MOTIONS
 
 
-def _scans(text: str) -> int | None:
-    from ..errors import ParameterError
-
-    if text.strip().lower() in ("all", "route"):
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        raise ParameterError(f"--scans: {text!r} is not a number of scans or 'all'") from None
-
-
 @click.command()
 @click.option("--worlds", default="campus,urban,hall", show_default=True, metavar="LIST",
               help="Synthetic worlds (sigmaslam synth --world), a comma list.")
@@ -53,6 +42,7 @@ def consistency3d(worlds: str, seeds: str | None, scans: str | None, filters: st
       sigmaslam bench consistency3d --motions se3,euler --workers 1 --out results/consistency3d
     """
     from ..benchmarks import consistency3d as c3d
+    from ..benchmarks.world_runs import parse_scans
 
     grid = c3d.Grid(
         worlds=c3d.parse_list(worlds, "--worlds"),
@@ -60,7 +50,7 @@ def consistency3d(worlds: str, seeds: str | None, scans: str | None, filters: st
                else c3d.QUICK_SEEDS if quick else c3d.DEFAULT_SEEDS),
         filters=c3d.parse_list(filters, "--filters"),
         motions=c3d.parse_list(motions, "--motions"),
-        n_scans=_scans(scans) if scans is not None else (c3d.QUICK_SCANS if quick else None),
+        n_scans=parse_scans(scans) if scans is not None else (c3d.QUICK_SCANS if quick else None),
     )
     n_runs = len(grid.worlds) * len(grid.seeds) * len(grid.filters) * len(grid.motions)
     click.echo(f"consistency3d: {n_runs} runs ({len(grid.worlds)} worlds × {len(grid.seeds)} seeds × "

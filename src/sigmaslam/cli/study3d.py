@@ -10,17 +10,6 @@ import click
 from ..benchmarks.study3d import DEFAULT_FILTERS, QUICK, REGIMES
 
 
-def _scans(text: str) -> int | None:
-    from ..errors import ParameterError
-
-    if text.strip().lower() in ("all", "route"):
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        raise ParameterError(f"--scans: {text!r} is not a number of scans or 'all'") from None
-
-
 @click.command()
 @click.option("--worlds", default=None, metavar="LIST",
               help="Synthetic worlds, a comma list of campus, urban, hall. "
@@ -61,7 +50,7 @@ def study3d(worlds: str | None, seeds: str | None, scans: str | None, filters: s
       sigmaslam study3d --out results/study3d          # the full study (docs/study3d.md)
     """
     from ..benchmarks import study3d as s3d
-    from ..benchmarks.world_runs import parse_list, parse_seeds
+    from ..benchmarks.world_runs import parse_list, parse_scans, parse_seeds
 
     grid = s3d.StudyGrid(
         worlds=parse_list(worlds, "--worlds") if worlds is not None
@@ -70,7 +59,7 @@ def study3d(worlds: str | None, seeds: str | None, scans: str | None, filters: s
         filters=parse_list(filters, "--filters"),
         regimes=parse_list(regimes, "--regimes") if regimes is not None
         else QUICK["regimes"] if quick else tuple(REGIMES),
-        n_scans=_scans(scans) if scans is not None else (QUICK["scans"] if quick else None),
+        n_scans=parse_scans(scans) if scans is not None else (QUICK["scans"] if quick else None),
     )
     s3d.check_out(out)
     click.echo(f"study3d: {grid.n_runs()} runs ({len(grid.worlds)} worlds × {len(grid.seeds)} seeds × "
