@@ -142,7 +142,8 @@ def test_paired_statistics_and_verdicts_on_hand_made_numbers():
     assert "no significant difference between RSPKF and UKF" in summary["base"]["verdict"]
     assert not summary["base"]["rspkf_better"]
     finding = s3d.finding(list(summary.values()))
-    assert "in: odo10;" in finding
+    rel = d.mean() / np.mean(1.0 - d)  # UKF's errors are 1 − d_i
+    assert f"in: odo10 (RSPKF − UKF {d.mean():+.3g} m, {100 * rel:+.2g} % of UKF's error)" in finding
     assert "not supported" in s3d.finding([summary["base"]])
     assert summary["base"]["filters"]["ekf"]["runs"] == 4
 

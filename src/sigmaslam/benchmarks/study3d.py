@@ -319,7 +319,9 @@ def summarize(rows: Sequence[dict], grid: StudyGrid, confidence: float = CONFIDE
                 d = paired_difference([index[(regime, REFERENCE, *p)][key] for p in common],
                                       [index[(regime, b, *p)][key] for p in common], confidence,
                                       (REFERENCE, b))
-                diffs.append({"metric": f"{label} ({unit})", **d.to_dict(), "sentence": d.sentence(unit)})
+                mean_b = float(np.mean([index[(regime, b, *p)][key] for p in common])) if common else np.nan
+                diffs.append({"metric": f"{label} ({unit})", **d.to_dict(), "sentence": d.sentence(unit),
+                              "relative": d.mean / mean_b if mean_b else float("nan")})
             entry["paired"][key] = diffs
         entry["verdict"] = verdict(entry["paired"]["position_error_mean"], REFERENCE)
         entry["verdict_max"] = verdict(entry["paired"]["position_error_max"], REFERENCE)
@@ -342,14 +344,23 @@ def _beats(paired: Sequence[dict]) -> bool:
 
 
 def finding(summary: Sequence[dict]) -> str:
-    """One sentence: the regimes, if any, in which RSPKF is significantly more accurate than UKF and CKF."""
-    wins = [s["regime"] for s in summary if s["rspkf_better"]]
+    """The regimes, if any, in which RSPKF is significantly more accurate than UKF and CKF, with the
+    size of the difference (d̄ of the time-averaged position error, and relative to UKF's mean)."""
+    wins = [s for s in summary if s["rspkf_better"]]
     if not wins:
         return ("In no regime of this study is RSPKF significantly more accurate than both UKF and CKF "
                 "(time-averaged or max position error, 95 % paired intervals): the paper's claim is not "
                 "supported here.")
+
+    def size(s: dict) -> str:
+        p = next((p for p in s["paired"]["position_error_mean"] if p["name_b"] == "ukf"), None)
+        if p is None:
+            return s["regime"]
+        return f"{s['regime']} (RSPKF − UKF {p['mean']:+.3g} m, {100 * p['relative']:+.2g} % of UKF's error)"
+
     return (f"RSPKF is significantly more accurate than both UKF and CKF (95 % paired intervals below 0) in: "
-            f"{', '.join(wins)}; in every other regime of the grid the claim is not supported.")
+            f"{'; '.join(size(s) for s in wins)}; in every other regime of the grid the claim is not "
+            "supported.")
 
 
 # --------------------------------------------------------------------------- tables
