@@ -950,13 +950,15 @@ def test_point_file_cases_found_by_fuzzing(tmp_path, name, raw):
     check_error(err.value, path)
 
 
-def test_every_seed_option_rejects_negative_seeds():
-    """numpy raises a bare ValueError for a negative seed: every CLI seed option must refuse one."""
+def test_every_seed_option_rejects_negative_seeds(tmp_path):
+    """numpy raises a bare ValueError for a negative seed: every CLI seed option must refuse one,
+    by its type (a non-negative IntRange) or, for a list of seeds (``study3d --seeds 0-9``), with
+    a one-line error and exit status 2 before anything is written."""
     import importlib
 
     import click
 
-    from sigmaslam.cli.main import COMMANDS
+    from sigmaslam.cli.main import COMMANDS, main
 
     checked = []
     for name, (module, attr, _) in COMMANDS.items():
@@ -965,8 +967,13 @@ def test_every_seed_option_rejects_negative_seeds():
         for c in commands:
             for p in c.params:
                 if p.name and "seed" in p.name:
-                    ok = isinstance(p.type, click.IntRange) and p.type.min is not None and p.type.min >= 0
-                    assert ok, f"sigmaslam {name} --{p.name.replace('_', '-')} accepts negative seeds"
+                    option = f"--{p.name.replace('_', '-')}"
+                    if isinstance(p.type, click.IntRange):
+                        ok = p.type.min is not None and p.type.min >= 0
+                    else:  # a list of seeds: the command must refuse "-1" itself
+                        out = tmp_path / f"{name}-{p.name}"
+                        ok = main([name, option, "-1", "--out", str(out)]) == 2 and not out.exists()
+                    assert ok, f"sigmaslam {name} {option} accepts negative seeds"
                     checked.append(f"{name} {p.name}")
     assert len(checked) >= 3, checked
 
