@@ -198,3 +198,35 @@ def test_every_strategy_decides_every_measurement_once():
             assert sorted(d.measurement for d in result.decisions) == list(range(m))
             lms = [lid for _, lid in result.matches]
             assert len(set(lms)) == len(lms) and set(lms) <= set(ids)
+
+
+@pytest.mark.parametrize("better", [True, False])
+def test_partial_slip_retry_is_kept_only_when_it_matches_more(better):
+    """A partial slip (two planes miss their gates, three match): with ``partial`` the step is retried
+    with the wider Q; the retry is kept when it matches more, else the first prediction (bit for bit)
+    and association are restored."""
+    rng = np.random.default_rng(8)
+    e = engine("ukf")
+    s = SlamState.initial(np.zeros(3), 1e-4 * np.eye(3))
+    e.augment(s, [0, 1, 2], observe(s.vehicle, rng, [0, 1, 2]), R)
+    first = [Decision(i, "match", i, 1.0) for i in range(3)] + [
+        Decision(3 + i, "new", None, 50.0, "outside the chi2 gate") for i in range(2)]
+    second = [Decision(i, "match", i, 1.0) for i in range(5 if better else 3)]
+    calls = []
+
+    def locate(state, controls, measurements):
+        calls.append(controls[0].Q)
+        e.predict(state, controls[0].u, controls[0].Q)
+        return Association(first if len(calls) == 1 else second), False
+
+    u = np.array([3.0, 0.1])
+    assert not SlipRecovery(min_failed=2).lost(Association(first))
+    reference = s.copy()
+    e.predict(reference, u, Q)
+    association, recovered = SlipRecovery(min_failed=2, partial=True).wrap(SimpleNamespace(engine=e), locate)(
+        s, [Control(u, Q)], Measurements(np.zeros((5, 2)), R))
+    assert len(calls) == 2 and recovered is better
+    assert len(association.matches) == (5 if better else 3)
+    if not better:
+        np.testing.assert_array_equal(s.x, reference.x)
+        np.testing.assert_array_equal(s.P, reference.P)

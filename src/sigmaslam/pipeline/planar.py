@@ -73,6 +73,8 @@ class NoiseSettings:
             (:class:`~sigmaslam.slam.step.SlipRecovery`), the prediction is redone with ``Q``
             scaled by ``slip_inflation²`` and the planes are associated again (logged as
             ``slip_recovery`` in the association log).
+        slip_partial: also retry a partial slip (``slip_min_planes`` planes miss every gate while
+            more match) with the wider ``Q``, keeping the retry only if it matches more planes.
     """
 
     odometry_sigma: tuple[float, float, float, float, float, float] = (
@@ -87,6 +89,7 @@ class NoiseSettings:
     odometry_scale_walk: float = 1e-3
     slip_inflation: float = 10.0
     slip_min_planes: int = 2
+    slip_partial: bool = False
 
     @classmethod
     def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:
@@ -206,7 +209,7 @@ class PlanarSlam:
                             sequential=settings.sequential)
         self.stage_seconds: dict[str, float] = {}
         associator = PlaneGating(observation, self.map, settings.association, settings.sensor_range)
-        recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes)
+        recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes, noise.slip_partial)
         merging = None if settings.merge_probability is None else PlaneMerging(
             settings.merge_probability,
             extent_margin=settings.association.extent_margin if settings.merge_extents else None)

@@ -209,29 +209,49 @@ class SlipRecovery:
     landmarks. The prediction is then undone (the vehicle rows and columns, O(n), in partial mode; the
     whole state in full mode) and redone with every ``Q`` scaled by ``inflation²``, and the
     measurements are associated again.
+
+    With ``partial``, a *partial slip* — at least ``min_failed`` failed measurements but more matched
+    ones (a slip that leaves some planes inside their gates, which then pull the pose) — is also
+    retried with the wider ``Q``, and the retry is kept only if it matches more measurements than
+    the first localization; otherwise the first prediction and association are restored.
     """
 
-    def __init__(self, inflation: float = 10.0, min_failed: int = 2):
+    def __init__(self, inflation: float = 10.0, min_failed: int = 2, partial: bool = False):
         self.inflation = inflation
         self.min_failed = min_failed
+        self.partial = partial
+
+    @staticmethod
+    def failed(association: Association) -> int:
+        """Measurements that missed the gate of every candidate although candidates were in view."""
+        return sum(1 for d in association.decisions
+                   if d.kind in ("new", "discard") and d.reason != "no landmark in view"
+                   and d.mahalanobis2 is not None)
 
     def lost(self, association: Association) -> bool:
-        failed = sum(1 for d in association.decisions
-                     if d.kind in ("new", "discard") and d.reason != "no landmark in view"
-                     and d.mahalanobis2 is not None)
+        failed = self.failed(association)
         return failed >= self.min_failed and len(association.matches) <= failed
 
     def wrap(self, step: SlamStep, locate: Callable) -> Callable:
+        partial = step.engine.mode == "partial"
+
         def recovering(state: SlamState, controls: Sequence[Control], measurements: Measurements | None):
-            snapshot = _Snapshot(state, step.engine.mode == "partial") if controls else None
+            snapshot = _Snapshot(state, partial) if controls else None
             association, _ = locate(state, controls, measurements)
-            if snapshot is None or not self.lost(association):
+            if snapshot is None or self.failed(association) < self.min_failed:
                 return association, False
+            lost = self.lost(association)
+            if not lost and not self.partial:
+                return association, False
+            first = None if lost else _Snapshot(state, partial)  # a partial slip: keep the better
             snapshot.restore(state)
             wider = [Control(c.u, np.asarray(c.Q) * self.inflation**2, c.motion, c.additive_noise)
                      for c in controls]
-            association, _ = locate(state, wider, measurements)
-            return association, True
+            retried, _ = locate(state, wider, measurements)
+            if first is not None and len(retried.matches) <= len(association.matches):
+                first.restore(state)
+                return association, False
+            return retried, True
 
         return recovering
 
