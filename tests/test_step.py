@@ -146,7 +146,7 @@ def test_slip_recovery_keeps_a_step_that_is_not_lost():
     e = engine("ukf")
     matched = Association([Decision(0, "match", 0, 1.0), Decision(1, "match", 1, 2.0),
                            Decision(2, "new", None, 50.0, "outside")])
-    policy = SlipRecovery(min_failed=1)
+    policy = SlipRecovery(min_failed=1, partial=False)  # partial slips are retried: see below
     assert not policy.lost(matched)  # more matched than failed: not lost
     assert policy.lost(Association(matched.decisions[1:]))  # as many matched as failed: lost
     assert policy.lost(Association([Decision(1, "new", None, 50.0, "outside")]))

@@ -74,7 +74,8 @@ class NoiseSettings:
             scaled by ``slip_inflation²`` and the planes are associated again (logged as
             ``slip_recovery`` in the association log).
         slip_partial: also retry a partial slip (``slip_min_planes`` planes miss every gate while
-            more match) with the wider ``Q``, keeping the retry only if it matches more planes.
+            more match) with the wider ``Q``, keeping the retry only if it matches at least
+            ``slip_min_planes`` more planes.
     """
 
     odometry_sigma: tuple[float, float, float, float, float, float] = (
@@ -89,7 +90,7 @@ class NoiseSettings:
     odometry_scale_walk: float = 1e-3
     slip_inflation: float = 10.0
     slip_min_planes: int = 2
-    slip_partial: bool = False
+    slip_partial: bool = True
 
     @classmethod
     def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:

@@ -212,11 +212,13 @@ class SlipRecovery:
 
     With ``partial``, a *partial slip* — at least ``min_failed`` failed measurements but more matched
     ones (a slip that leaves some planes inside their gates, which then pull the pose) — is also
-    retried with the wider ``Q``, and the retry is kept only if it matches more measurements than
-    the first localization; otherwise the first prediction and association are restored.
+    retried with the wider ``Q``, and the retry is kept only if it matches at least ``min_failed``
+    more measurements than the first localization (it found again what the slip lost, not one
+    plane that the wider gates happen to admit); otherwise the first prediction and association are
+    restored.
     """
 
-    def __init__(self, inflation: float = 10.0, min_failed: int = 2, partial: bool = False):
+    def __init__(self, inflation: float = 10.0, min_failed: int = 2, partial: bool = True):
         self.inflation = inflation
         self.min_failed = min_failed
         self.partial = partial
@@ -248,7 +250,7 @@ class SlipRecovery:
             wider = [Control(c.u, np.asarray(c.Q) * self.inflation**2, c.motion, c.additive_noise)
                      for c in controls]
             retried, _ = locate(state, wider, measurements)
-            if first is not None and len(retried.matches) <= len(association.matches):
+            if first is not None and len(retried.matches) < len(association.matches) + self.min_failed:
                 first.restore(state)
                 return association, False
             return retried, True
