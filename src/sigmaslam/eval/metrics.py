@@ -292,14 +292,10 @@ def pose_tangent_error(x_est: ArrayLike, x_true: ArrayLike) -> Array:
     """``x ⊟ x̂`` on SO(3) × R³ for 6-DoF states ``[p, α, β, γ]`` ``(..., 6)``: ``[p − p̂, Log(R̂ᵀ R)]``,
     the error in the tangent space of the filter's manifold formulation (``R = R̂ Exp(δθ)``,
     :class:`~sigmaslam.slam.manifolds.RotationTranslation`); ``‖Log(R̂ᵀ R)‖`` is the rotation error angle."""
-    from ..geometry import matrix_to_quaternion, rpy_to_matrix
-    from ..slam.manifolds import quaternion_log
+    from ..slam.manifolds import RotationTranslation
 
-    x_est = np.asarray(x_est, dtype=float)
-    x_true = np.asarray(x_true, dtype=float)
-    R_err = np.swapaxes(rpy_to_matrix(x_est[..., 3:6]), -1, -2) @ rpy_to_matrix(x_true[..., 3:6])
-    w = quaternion_log(matrix_to_quaternion(R_err))
-    return np.concatenate([x_true[..., :3] - x_est[..., :3], w], axis=-1)
+    M = RotationTranslation()
+    return M.local(M.from_rpy_state(x_true), M.from_rpy_state(x_est))
 
 
 def pose_nees(x_est: ArrayLike, x_true: ArrayLike, P: ArrayLike, tangent: bool,

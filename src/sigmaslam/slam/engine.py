@@ -584,12 +584,11 @@ def _basis(manifold, x: Array) -> dict:
 
 def _per_point(a: Array, points: Array, batch: int | None) -> Array:
     """``a`` (one entry per problem: ``(...)`` or ``(B, ...)``) repeated for the rows of stacked
-    points ``(B·N, ·)`` of a batch, or broadcast over the points of one problem."""
+    points ``(B·N, ·)`` of a batch (the rules evaluate a batch's points stacked so,
+    ``gaussian.base.evaluate``), or broadcast over the points of one problem."""
     if batch is None:
         return a
-    if points.ndim == 2:
-        return np.repeat(a, points.shape[0] // batch, axis=0)
-    return np.expand_dims(a, 1)
+    return np.repeat(a, points.shape[0] // batch, axis=0)
 
 
 def _congruence(state: SlamState, sl: slice, J: Array) -> None:

@@ -33,7 +33,14 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..geometry import matrix_to_quaternion, matrix_to_rpy, quaternion_to_matrix, rpy_to_matrix, wrap_angle
+from ..geometry import (
+    matrix_to_quaternion,
+    matrix_to_rpy,
+    quaternion_to_matrix,
+    rpy_to_matrix,
+    so3_exp,
+    wrap_angle,
+)
 
 Array = NDArray[np.float64]
 
@@ -368,8 +375,6 @@ class OrientedPlane:
         ``J_ab = B(y)ᵀ (Exp(ω) − c ω ωᵀ) B(n̂)`` with ``c = (1 − sin θ/θ)/θ²`` (series
         ``1/6 − θ²/120`` below θ = 1e-4) and ``y = x ⊞ δ``; ``J_d = 1``. ``basis`` / ``moved_basis``:
         ``B`` at ``x`` and at ``x ⊞ δ`` if already computed."""
-        from ..geometry import so3_exp
-
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
         B = self.basis(x) if basis is None else basis

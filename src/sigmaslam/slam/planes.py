@@ -42,6 +42,7 @@ from ..errors import ParameterError
 from ..geometry import (
     matrix_to_quaternion,
     matrix_to_rpy,
+    pose_to_state,
     relative_pose,
     rpy_to_matrix,
     wrap_angle,
@@ -119,7 +120,7 @@ def odometry_increment(T_prev: ArrayLike, T_curr: ArrayLike) -> Array:
     ``[δα δβ δγ]`` the roll/pitch/yaw of its rotation ``ΔR = Rz(δγ)Ry(δβ)Rx(δα)``.
     """
     dT = relative_pose(T_prev, T_curr)
-    return np.concatenate([dT[..., :3, 3], matrix_to_rpy(dT[..., :3, :3])], axis=-1)
+    return pose_to_state(dT)
 
 
 class _VehicleMotion:
@@ -288,8 +289,7 @@ def initial_vehicle_mean(motion, pose: ArrayLike) -> Array:
     """The vehicle mean of a 4×4 pose in the layout of ``motion`` (``[p, q]`` or ``[p, α, β, γ]``)."""
     if isinstance(motion, ManifoldMotion):
         return motion.initial_mean(pose)
-    T = np.asarray(pose, dtype=float)
-    return np.concatenate([T[..., :3, 3], matrix_to_rpy(T[..., :3, :3])], axis=-1)
+    return pose_to_state(pose)
 
 
 class PlaneObservation:
