@@ -473,3 +473,13 @@ def test_scale_state_is_learned_from_the_planes():
     s, sd = state.vehicle[7], math.sqrt(state.vehicle_cov[6, 6])
     print(f"s = {s:.4f} ± {sd:.4f}")
     assert sd < 0.01 and abs(s - 0.025) < 4 * sd, (s, sd)
+
+
+def test_scale_noise_settings_reject_bad_values():
+    from sigmaslam.errors import ParameterError
+    from sigmaslam.pipeline.planar import NoiseSettings
+
+    for bad in ({"odometry_scale_sigma": 0.0}, {"odometry_scale_sigma": -1.0},
+                {"odometry_scale_walk": -1e-3}, {"odometry_scale_walk": float("nan")}):
+        with pytest.raises(ParameterError, match="odometry_scale"):
+            NoiseSettings(**bad)

@@ -92,6 +92,14 @@ class NoiseSettings:
     slip_min_planes: int = 2
     slip_partial: bool = True
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.odometry_scale_sigma) and self.odometry_scale_sigma > 0.0):
+            raise ParameterError(f"noise.odometry_scale_sigma must be a positive number, got "
+                                 f"{self.odometry_scale_sigma}")
+        if not (np.isfinite(self.odometry_scale_walk) and self.odometry_scale_walk >= 0.0):
+            raise ParameterError(f"noise.odometry_scale_walk must be a number ≥ 0, got "
+                                 f"{self.odometry_scale_walk}")
+
     @classmethod
     def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:
         """Settings whose ``odometry_sigma`` is the root-mean-square per-step odometry error
