@@ -175,3 +175,25 @@ def test_scan_reach_is_the_farthest_plane_point():
     assert scan_reach([far_wall, no_hull]) == pytest.approx(100.0)
     assert scan_reach([no_hull]) == pytest.approx(5.0)
     assert scan_reach([]) == 0.0
+
+
+def test_one_to_one_is_the_hungarian_assignment():
+    """``one_to_one`` keeps the feasible pairs of scipy's least-cost assignment, with and without
+    the shortcut for disjoint feasible pairs (checked on random gating patterns of every density)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from sigmaslam.slam.plane_association import one_to_one
+
+    rng = np.random.default_rng(7)
+    shortcut = 0
+    for _ in range(400):
+        m, n = rng.integers(1, 7, size=2)
+        feasible = rng.random((m, n)) < rng.uniform(0.05, 0.9)
+        cost = rng.uniform(0.0, 20.0, size=(m, n))
+        rows, cols = linear_sum_assignment(np.where(feasible, cost, 1e12))
+        keep = feasible[rows, cols]
+        expected = set(zip(rows[keep].tolist(), cols[keep].tolist()))
+        got_rows, got_cols = one_to_one(feasible, cost)
+        assert set(zip(np.asarray(got_rows).tolist(), np.asarray(got_cols).tolist())) == expected
+        shortcut += bool((feasible.sum(0) <= 1).all() and (feasible.sum(1) <= 1).all())
+    assert 20 < shortcut < 380  # both paths were exercised

@@ -18,11 +18,8 @@ Layers, lowest last; a module imports only from its own layer or lower ones (the
     quantiles                  χ² and Student-t quantiles from scipy.special (not scipy.stats: slow)
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("sigmaslam")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0.1.0"
+#: the package version, the one source of it (``pyproject.toml`` reads it from here): a literal, so
+#: that importing the package costs no ``importlib.metadata`` lookup (~45 ms on every command)
+__version__ = "0.1.0"
 
 __all__ = ["__version__"]

@@ -10,14 +10,15 @@ filter needs for a short run; the special functions it calls are a fraction of t
 * Student t(ν): ``ppf(q)`` is the inverse of its CDF (``stdtrit``).
 
 The objects :data:`chi2` and :data:`t` mimic the ``ppf``/``cdf``/``sf`` calls of
-``scipy.stats.chi2`` and ``scipy.stats.t`` (array arguments broadcast).
+``scipy.stats.chi2`` and ``scipy.stats.t`` (array arguments broadcast). :mod:`scipy.special` itself
+is imported on the first call, not with this module: the figure process imports the metrics (and
+so this module) but never asks for a quantile, and scipy costs it ~0.15 s of CPU.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import special
 
 __all__ = ["chi2", "t"]
 
@@ -28,16 +29,22 @@ class _Chi2:
     @staticmethod
     def ppf(q: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
         """The q-quantile: x with P(X ≤ x) = q."""
+        from scipy import special
+
         return 2.0 * special.gammaincinv(np.multiply(0.5, dof), q)
 
     @staticmethod
     def cdf(x: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
         """P(X ≤ x)."""
+        from scipy import special
+
         return special.gammainc(np.multiply(0.5, dof), np.multiply(0.5, np.maximum(x, 0.0)))
 
     @staticmethod
     def sf(x: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
         """P(X > x)."""
+        from scipy import special
+
         return special.gammaincc(np.multiply(0.5, dof), np.multiply(0.5, np.maximum(x, 0.0)))
 
 
@@ -47,6 +54,8 @@ class _StudentT:
     @staticmethod
     def ppf(q: ArrayLike, df: ArrayLike) -> np.ndarray | float:
         """The q-quantile: x with P(T ≤ x) = q."""
+        from scipy import special
+
         return special.stdtrit(df, q)
 
 

@@ -14,7 +14,8 @@ alternate, so a change in the machine's load hits all of them alike):
 
 Wall times are medians over the repeats; the CPU seconds (user + system of the process and its
 workers) are given beside them because on a shared machine they vary less. The import cost alone
-is ``python -c "import sigmaslam.pipeline"`` (CPU seconds).
+is a fresh process importing what ``run`` imports before its first scan (the pipeline's run and
+output functions and the configuration classes; CPU seconds).
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def run(quick: bool = False) -> str:
     lines = [
         "| quantity | wall [s] (median) | CPU [s] (median) | all wall [s] |",
         "|---|---|---|---|",
-        f"| import sigmaslam.pipeline (fresh process) | – | {float(np.median(imports)):.2f} | – |",
+        f"| import the pipeline `run` uses (fresh process) | – | {float(np.median(imports)):.2f} | – |",
         f"| scans only, {N_SCANS} scans in-process ({rate:.1f} scans/s) | {N_SCANS / rate:.2f} | "
         f"{med(rates, 1):.2f} | {' '.join(f'{N_SCANS / r:.2f}' for r, _ in rates)} |",
         f"| `run --max-scans {N_SHORT}` (process start to exit) | {med(short, 0):.2f} | "
@@ -111,5 +112,8 @@ def run(quick: bool = False) -> str:
 def _process_import() -> float:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
     c0 = _children_cpu()
-    subprocess.run([sys.executable, "-c", "import sigmaslam.pipeline"], env=env, check=True)
+    # what `run` imports before its first scan (the package itself loads its parts on first use)
+    code = ("from sigmaslam.pipeline import run_filters, run_planar_slam, write_comparison, write_run; "
+            "import sigmaslam.cli.configs")
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
     return _children_cpu() - c0

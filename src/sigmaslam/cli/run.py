@@ -167,10 +167,18 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     """
     from click.core import ParameterSource
 
+    from ..pipeline.figure_pool import figure_pool_or_none
+
+    # the figure process starts first: it imports matplotlib and the drawing code on the other CPU
+    # while this one imports the pipeline and runs the filter (closed below if the configuration
+    # turns figures off)
+    pool = None if no_figures or dump_config else figure_pool_or_none()
+    if pool is not None:
+        ctx.call_on_close(pool.close)
+
     from ..errors import ParameterError
     from ..pipeline import run_filters, run_planar_slam, write_comparison, write_run
     from ..pipeline.controls import apply_odometry_source
-    from ..pipeline.figure_pool import figure_pool_or_none
     from ..pipeline.ply import RegisteredScans
     from .configs import RunConfig
 
@@ -191,10 +199,9 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
         raise click.UsageError("Missing argument 'DATASET'.")
     if out is None:
         raise click.UsageError("Missing option '--out'.")
-    # the figure process starts now and imports matplotlib while the filter runs
-    pool = figure_pool_or_none() if config.outputs.figures else None
-    if pool is not None:
-        ctx.call_on_close(pool.close)
+    if pool is not None and not config.outputs.figures:
+        pool.close()
+        pool = None
     if config.data.perturb_odometry_seed is not None and config.odometry.source != "dataset":
         raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
                              f"--odometry {config.odometry.source}")
@@ -219,23 +226,22 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
 
         viewer = RerunLogger(scans, spawn=rerun_spawn, save=rerun_save, voxel_size=outputs.voxel_size,
                              ground_truth=dataset_ground_truth(scans))
+    with bar, viewer as observer:
+        scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
+        common = dict(settings=settings, extractor=extractor, max_scans=max_scans, progress=progress,
+                      description=description, workers=workers, align=align, observer=observer,
+                      motion_prior=prior)
+        if config.filter.names:
+            results = run_filters(scans, list(config.filter.names), **common)
+        else:
+            result = run_planar_slam(scans, settings.filter, **common)
     if config.filter.names:
-        with bar, viewer as observer:
-            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
-            results = run_filters(scans, list(config.filter.names), settings=settings, extractor=extractor,
-                                  max_scans=max_scans, progress=progress, description=description,
-                                  workers=workers, align=align, observer=observer, motion_prior=prior)
         write_comparison(results, out, figures=figures, config_toml=toml, registered=registered, pool=pool)
         click.echo((out / "comparison.md").read_text(encoding="utf-8"))
         for r in results:
             click.echo(constraints_line(r))
             click.echo(consistency_line(r))
     else:
-        with bar, viewer as observer:
-            scans, prior = apply_odometry_source(scans, config.odometry, max_scans, progress)
-            result = run_planar_slam(scans, settings.filter, settings=settings, extractor=extractor,
-                                     max_scans=max_scans, progress=progress, description=description,
-                                     workers=workers, align=align, observer=observer, motion_prior=prior)
         write_run(result, out, figures=figures, config_toml=toml, registered=registered, pool=pool)
         if result.metrics:
             m = result.metrics

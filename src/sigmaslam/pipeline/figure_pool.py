@@ -86,8 +86,8 @@ def _serve(conn, parent: int, processes: int) -> None:
             batch = conn.recv()
         except EOFError:
             return
-        if batch is None:
-            return
+        if batch is None:  # the caller's close, after its batches were answered: exit without
+            os._exit(0)    # interpreter teardown (nothing here needs it; it costs ~0.1 s)
         try:
             conn.send(_run_batch(batch, processes))
         except BaseException:

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linear_sum_assignment
 
 from ..geometry import rpy_to_matrix
 from ..quantiles import chi2
@@ -239,11 +238,8 @@ def associate_planes(
     assigned: dict[int, int] = {}
     if feasible.any():
         # negative log-likelihood: d² + ln det S (d² alone would favour the least certain landmark)
-        cost = np.where(feasible, d2 + logdet, 1e12)
-        rows, cols = linear_sum_assignment(cost)
-        for i, j in zip(rows, cols):
-            if feasible[i, j]:
-                assigned[int(i)] = int(j)
+        rows, cols = one_to_one(feasible, d2 + logdet)
+        assigned = {int(i): int(j) for i, j in zip(rows, cols)}
     for i in range(M):
         n_gated, n_ext = int(gated[i].sum()), int(feasible[i].sum())
         best = float(d2[i].min()) if L else None
@@ -265,6 +261,21 @@ def associate_planes(
         result.decisions.append(Decision(i, kind, landmark_ids[j_lm], float(d2[i, j_lm]), reason,
                                          n_gated, n_ext))
     return result
+
+
+def one_to_one(feasible: NDArray[np.bool_], cost: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """The feasible pairs ``(i, j)`` of the assignment of least total ``cost`` that pairs as many
+    rows with columns as it can, each at most once (the Hungarian method: scipy's
+    ``linear_sum_assignment`` on ``cost`` with 1e12 for infeasible pairs). When no row and no
+    column has two feasible pairs, those pairs are the assignment and the method is not needed (nor
+    imported: scipy.optimize costs ~0.1 s of CPU to import)."""
+    if (feasible.sum(axis=0) <= 1).all() and (feasible.sum(axis=1) <= 1).all():
+        return np.nonzero(feasible)
+    from scipy.optimize import linear_sum_assignment
+
+    rows, cols = linear_sum_assignment(np.where(feasible, cost, 1e12))
+    keep = feasible[rows, cols]
+    return rows[keep], cols[keep]
 
 
 def scan_reach(features: list) -> float:
