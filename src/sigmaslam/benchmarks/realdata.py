@@ -127,14 +127,18 @@ def smoother_ate(log: Log2D, result: Slam2DResult, kernel: RobustKernel | None =
 
 
 def run_robot(folder: Path, robot: int, settings: Slam2DSettings, seconds: float | None = None,
-              smoother: bool = True) -> dict:
-    """All runs of one robot: RSPKF / EKF with known ids, RSPKF with JCBB, the robust smoother."""
+              smoother: bool = True, ekf: bool = True) -> dict:
+    """All runs of one robot: RSPKF / EKF (unless ``ekf`` is false: ``None``) with known ids, RSPKF
+    with JCBB, the robust smoother; with a turn-rate bias state, its final estimate and σ."""
     log = _prefix(read_mrclam(folder, robot), seconds)
     row: dict = {"robot": robot, "n_steps": None}
     rs = run_slam2d(log, replace(settings, filter="rspkf", association="known"))
     row["n_steps"] = int(rs.times.size)
     row["rspkf"] = _filter_row(log, rs)
-    row["ekf"] = _filter_row(log, run_slam2d(log, replace(settings, filter="ekf", association="known")))
+    row["ekf"] = (_filter_row(log, run_slam2d(log, replace(settings, filter="ekf", association="known")))
+                  if ekf else None)
+    if rs.bias.size:
+        row["bias_final"] = [float(rs.bias[-1, 0]), float(rs.bias_sigma[-1, 0])]
     jcbb = run_slam2d(log, replace(settings, filter="rspkf", association="jcbb"))
     row["rspkf_jcbb"] = _filter_row(log, jcbb)
     row["smoother"] = smoother_ate(log, rs) if smoother else None

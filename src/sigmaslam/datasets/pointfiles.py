@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import InputError
 from .base import ScanPoints, range_mask
 from .lzf import LzfError, lzf_decompress
+from .ply_writer import write_ply_mesh
 from .text import format_exact, read_numeric_table, read_text
 
 Array = NDArray[np.float64]
@@ -305,16 +306,16 @@ def read_point_file(path: str | os.PathLike[str], min_range: float = 0.0,
 
 
 def write_ply(path: str | os.PathLike[str], points: ArrayLike, binary: bool = True) -> None:
-    """Write points ``(N, 3)`` as a PLY file (binary little-endian doubles, or ascii)."""
+    """Write points ``(N, 3)`` as a PLY file: binary little-endian doubles (the map's writer,
+    :func:`~sigmaslam.datasets.ply_writer.write_ply_mesh`), or ascii with exact round-trip floats."""
     xyz = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 3))
-    fmt = "binary_little_endian" if binary else "ascii"
-    header = (f"ply\nformat {fmt} 1.0\ncomment written by sigmaslam\nelement vertex {xyz.shape[0]}\n"
-              "property double x\nproperty double y\nproperty double z\nend_header\n")
     if binary:
-        body = xyz.astype("<f8").tobytes()
-    else:
-        body = format_exact(xyz).encode("ascii")
-    Path(path).write_bytes(header.encode("ascii") + body)
+        write_ply_mesh(path, {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]},
+                       comments=["written by sigmaslam"])
+        return
+    header = (f"ply\nformat ascii 1.0\ncomment written by sigmaslam\nelement vertex {xyz.shape[0]}\n"
+              "property double x\nproperty double y\nproperty double z\nend_header\n")
+    Path(path).write_bytes(header.encode("ascii") + format_exact(xyz).encode("ascii"))
 
 
 def write_pcd(path: str | os.PathLike[str], points: ArrayLike, binary: bool = True,

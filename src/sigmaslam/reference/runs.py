@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..geometry import state_to_pose
+from ..slam.plane_merging import merged_into
 from ..slam.planes import plane_measurements
 from .problem import PlanarProblem, noise_settings, planar_problem
 from .truth import label_planes
@@ -62,15 +63,9 @@ def follow_merges(decisions: Sequence[dict], merges: Sequence[dict]) -> list[dic
     """The association log with every landmark id replaced by the landmark it was finally merged into
     (``merges``: the run's ``landmark_merges``, in order; a kept landmark may itself be merged later),
     so a batch reference sees one variable per plane, as the filter ended with."""
-    into = {int(m["merged"]): int(m["landmark"]) for m in merges}
-    if not into:
+    if not merges:
         return list(decisions)
-
-    def final(lid: int) -> int:
-        while lid in into:
-            lid = into[lid]
-        return lid
-
+    final = merged_into(merges)
     return [{**d, "landmark": final(int(d["landmark"]))} if d.get("landmark") is not None else d
             for d in decisions]
 

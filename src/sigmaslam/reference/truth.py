@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..slam.plane_map import convex_polygon, plane_coordinates, polygon_distance
+from ..slam.plane_merging import merged_into
 
 Array = NDArray[np.float64]
 
@@ -188,13 +189,7 @@ def map_truth(
     """
     group = {int(p["id"]): int(p.get("group", p["id"])) for p in world.get("planes", [])}
     plane_of = {int(p["id"]): np.array([*p["n"], p["d"]], dtype=float) for p in world.get("planes", [])}
-    into = {int(m["merged"]): int(m["landmark"]) for m in merges}
-
-    def final(lid: int) -> int:
-        while lid in into:
-            lid = into[lid]
-        return lid
-
+    final = merged_into(merges)
     k_of = {int(s): k for k, s in enumerate(np.asarray(scans, dtype=int))}
     T = np.asarray(truth, dtype=float)
     by_scan: dict[int, list[dict]] = {}

@@ -24,6 +24,7 @@ landmark ``b`` is removed (marginalized) and ``a``'s unit normal restored.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,7 +40,7 @@ from .state import SlamState
 
 Array = NDArray[np.float64]
 
-__all__ = ["PlaneLandmarkMap", "PlaneMerging", "merge_planes", "plane_difference_jacobian"]
+__all__ = ["PlaneLandmarkMap", "PlaneMerging", "merge_planes", "merged_into", "plane_difference_jacobian"]
 
 
 def plane_difference_jacobian(n_keep: Array) -> Array:
@@ -206,3 +207,17 @@ class PlaneLandmarkMap:
             self.extents.absorb(keep, drop, state.landmark(keep))
         return [{"kind": "merge", "landmark": keep, "merged": drop, "mahalanobis2": round(float(d2), 4)}
                 for keep, drop, d2 in pairs]
+
+
+def merged_into(merges: Sequence[dict]) -> Callable[[int], int]:
+    """The landmark id each id ended in, from a run's merge events (``{"landmark": keep,
+    "merged": drop}``, in order, as :class:`PlaneLandmarkMap` records them): a kept landmark may
+    itself be merged later, so the chain is followed to its end."""
+    into = {int(m["merged"]): int(m["landmark"]) for m in merges}
+
+    def final(lid: int) -> int:
+        while lid in into:
+            lid = into[lid]
+        return lid
+
+    return final
