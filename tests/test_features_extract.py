@@ -308,3 +308,25 @@ def test_ring_lidar_ground_is_found():
     np.testing.assert_allclose(np.abs(g.normal), [0, 0, 1], atol=np.radians(1.0))
     assert g.d == pytest.approx(h, abs=0.05)
     assert g.n_points >= 0.9 * valid.sum()
+
+
+def test_a_plane_through_the_sensor_is_not_a_plane_feature():
+    """Points on a plane that contains the sensor (every ray grazes it: a rotating scanner's sweep,
+    two depth-image columns along a wall seen edge-on) are rejected by ``max_incidence``; the wall
+    beside them is kept, and with the test off (90°) both are planes."""
+    rng = np.random.default_rng(11)
+    u, v = rng.uniform(2.0, 6.0, 4000), rng.uniform(-2.0, 2.0, 4000)
+    fan = np.column_stack([u, v, 0.005 * rng.standard_normal(4000)])                   # z = 0: d = 0
+    wall = np.column_stack([8.0 + 0.005 * rng.standard_normal(4000), rng.uniform(-3, 3, 4000),
+                            rng.uniform(-1.0, 2.0, 4000)])                               # x = 8: d = 8
+    points = np.vstack([fan, wall])
+    kept = extract_planes(points)
+    assert [round(abs(p.d)) for p in kept] == [8]
+    both = extract_planes(points, params=ExtractionSettings(max_incidence=90.0))
+    assert sorted(round(abs(p.d)) for p in both) == [0, 8]
+
+
+def test_max_incidence_must_be_an_angle_up_to_90():
+    for bad in (0.0, -5.0, 91.0, float("nan")):
+        with pytest.raises(ParameterError, match="max_incidence"):
+            ExtractionSettings(max_incidence=bad)

@@ -134,6 +134,12 @@ class ExtractionSettings:
             plane coordinates may explain: more means a curved surface (a tree crown, a car's
             cabin), rejected or split ...
         max_bending_amplitude: ... when the quadratic's part also exceeds this many σ_⊥ (rms).
+        max_incidence: a segment is kept only if some of its rays meet its plane at less than this
+            angle from the normal (degrees): ``|d| ≥ cos(max_incidence) · r_min``, ``r_min`` its
+            nearest point's range. A segment every ray grazes lies on the sensor's own ray fan:
+            two image columns at the edge of a depth image along a wall seen edge-on fit the
+            plane of those columns' rays (through the sensor, ``d ≈ 0``), not the wall. 90
+            turns the test off.
     """
 
     window: int = 5
@@ -162,6 +168,7 @@ class ExtractionSettings:
     min_width: float = 0.3
     max_bending: float = 0.3
     max_bending_amplitude: float = 0.7
+    max_incidence: float = 88.0
 
     def __post_init__(self) -> None:
         if self.window < 3 or self.window % 2 == 0:
@@ -186,6 +193,9 @@ class ExtractionSettings:
                 f"ExtractionSettings.range_noise must be positive or None, got {self.range_noise}")
         if not 0.0 < self.max_bending <= 1.0:
             raise ParameterError(f"ExtractionSettings.max_bending must be in (0, 1], got {self.max_bending}")
+        if not 0.0 < self.max_incidence <= 90.0:
+            raise ParameterError(f"ExtractionSettings.max_incidence must be in (0, 90] degrees, got "
+                                 f"{self.max_incidence}")
         if not 0.0 < self.noise_quantile < 1.0:
             raise ParameterError(
                 f"ExtractionSettings.noise_quantile must be in (0, 1), got {self.noise_quantile}")
@@ -782,6 +792,22 @@ def bending(points: Array, fit: PlaneFit, m: int) -> float:
     return min(max(explained / total, 0.0), 1.0)
 
 
+def seen_not_edge_on(points: Array, order: IntArray, starts: IntArray, d: Array,
+                     max_incidence: float) -> NDArray[np.bool_]:
+    """Per segment (``order[starts[m]:starts[m+1]]`` its points), whether its nearest point sees
+    the plane ``(n, d)`` at an incidence below ``max_incidence`` degrees: ``|d| ≥ cos(max_incidence)
+    · r_min`` (the ray to a point p of the plane meets it at ``cos θ = |d| / ‖p‖``)."""
+    if max_incidence >= 90.0:
+        return np.ones(len(d), dtype=bool)
+    sizes = np.diff(starts)
+    nearest = np.full(len(d), np.inf)
+    filled = sizes > 0
+    if filled.any():
+        r = np.sqrt(np.einsum("ij,ij->i", points, points))[order]
+        nearest[filled] = np.minimum.reduceat(r, starts[:-1][filled])
+    return np.abs(d) >= np.cos(np.radians(max_incidence)) * nearest
+
+
 def segment_features(
     points: Array, labels: IntArray, noise: RangeNoise, params: ExtractionSettings,
     fits: PlaneFit | None = None, sensor: SensorNoise | None = None, flatness_probability: float = 0.999,
@@ -806,13 +832,14 @@ def segment_features(
     n = np.maximum(fits.n_points, 1)
     width = np.sqrt(12.0 * fits.eigenvalues[:, 1] / n)
     seg_sigma = noise.of_segments(labels, fits.normal)
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
     ok = (
         (fits.n_points >= params.min_points)
         & (fits.rms <= params.max_rms_factor * seg_sigma)
         & (width >= params.min_width)
+        & seen_not_edge_on(points, order, starts, fits.d, params.max_incidence)
     )
-    order = np.argsort(labels, kind="stable")
-    starts = np.searchsorted(labels[order], np.arange(n_labels + 1))
     normal, offset, scale = fits.normal, fits.d, np.full(n_labels, np.nan)
     if sensor is None:
         if params.range_noise is None:
