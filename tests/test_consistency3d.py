@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -138,3 +139,25 @@ def test_cli_refuses_a_foreign_folder_and_bad_names(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "error: --worlds: unknown mars; choose from campus, urban, hall"
     assert not (tmp_path / "new").exists()
+
+
+def test_a_world_can_start_from_a_configuration_file(tmp_path, capsys):
+    """``--config WORLD=FILE``: that world's runs use the file's settings (filter and motion still
+    set per run); a world not in the grid, or an item without ``=``, is a one-line error."""
+    from sigmaslam.cli.main import main
+
+    base = replace(SlamSettings(), noise=replace(SlamSettings().noise, measurement_inflation=1.5))
+    grid = c3d.Grid(worlds=("hall",), bases=(("hall", base),))
+    s = c3d.run_settings("ekf", "se3", grid.base("hall"))
+    assert (s.filter, s.motion, s.noise.measurement_inflation) == ("ekf", "se3", 1.5)
+    assert c3d.run_settings("ekf", "se3", grid.base("campus")) == replace(SlamSettings(), filter="ekf",
+                                                                          motion="se3")
+    with pytest.raises(ParameterError, match="--config"):
+        c3d.Grid(worlds=("hall",), bases=(("urban", base),))
+    assert main(["bench", "consistency3d", "--out", str(tmp_path / "c"), "--worlds", "hall",
+                 "--config", "hall"]) == 2
+    assert "expected WORLD=FILE" in capsys.readouterr().err
+    assert main(["bench", "consistency3d", "--out", str(tmp_path / "c"), "--worlds", "hall",
+                 "--config", f"hall={tmp_path / 'missing.toml'}"]) == 2
+    assert "missing.toml" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()

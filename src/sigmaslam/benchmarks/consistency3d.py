@@ -98,11 +98,20 @@ class Grid(WorldSeedGrid):
     filters: tuple[str, ...] = DEFAULT_FILTERS
     motions: tuple[str, ...] = tuple(MOTIONS)
     n_scans: int | None = None
+    #: ``(world, settings)`` pairs: the settings a world's runs start from instead of the defaults
+    #: (e.g. the noise ``sigmaslam calibrate`` estimated on another seed of that world)
+    bases: tuple[tuple[str, SlamSettings], ...] = ()
 
     def __post_init__(self) -> None:
         self.check_worlds_seeds_scans()
         check_names("--filters", self.filters, RULE_NAMES)
         check_names("--motions", self.motions, MOTIONS)
+        if self.bases:
+            check_names("--config", tuple(w for w, _ in self.bases), self.worlds)
+
+    def base(self, world: str) -> SlamSettings | None:
+        """The settings ``world``'s runs start from (None: the defaults of ``sigmaslam run``)."""
+        return dict(self.bases).get(world)
 
 
 def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str, motion: str) -> Path:
@@ -110,9 +119,10 @@ def run_folder(out: Path, world: str, seed: int, n_scans: int, filter_name: str,
     return out / "runs" / f"{world}-seed{seed}-{n_scans}scans" / f"{filter_name}-{motion}"
 
 
-def run_settings(filter_name: str, motion: str) -> SlamSettings:
-    """The settings of one run: the defaults of ``sigmaslam run`` with ``filter`` and ``motion`` set."""
-    return replace(SlamSettings(), filter=filter_name, motion=motion)
+def run_settings(filter_name: str, motion: str, base: SlamSettings | None = None) -> SlamSettings:
+    """The settings of one run: ``base`` (default: the defaults of ``sigmaslam run``) with ``filter``
+    and ``motion`` set."""
+    return replace(base if base is not None else SlamSettings(), filter=filter_name, motion=motion)
 
 
 def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
@@ -145,20 +155,21 @@ def run_row(folder: Path, band: tuple[float, float] | None = None) -> dict:
 
 
 def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[str],
-              motions: Sequence[str]) -> list[dict]:
+              motions: Sequence[str], base: SlamSettings | None = None) -> list[dict]:
     """All runs of one world × seed: synthesize it and extract its planes once (only when a run is
-    missing from ``out``), run each filter × motion on them, write each run's folder; the rows of
-    every run of the pair, the finished ones read back from ``out``."""
+    missing from ``out``), run each filter × motion on them (from ``base``, default the defaults),
+    write each run's folder; the rows of every run of the pair, the finished ones read back from
+    ``out``."""
     band = nees_band()
     todo = [(f, m) for f in filters for m in motions
-            if not reusable(run_folder(out, world, seed, n_scans, f, m), run_settings(f, m))]
+            if not reusable(run_folder(out, world, seed, n_scans, f, m), run_settings(f, m, base))]
     if todo:
         sequence, truth, extract_cpu = synthesize_and_extract(world, seed, n_scans, NAME)
         for filter_name, motion in todo:
             bench = {"benchmark": NAME, "world": world, "seed": seed, "n_scans": n_scans,
                      "filter": filter_name, "motion": motion, "extract_cpu_seconds": extract_cpu}
             run_and_write(run_folder(out, world, seed, n_scans, filter_name, motion), sequence, truth,
-                          run_settings(filter_name, motion), f"{world} seed {seed}", bench)
+                          run_settings(filter_name, motion, base), f"{world} seed {seed}", bench)
     rows = []
     for f in filters:
         for m in motions:
@@ -255,7 +266,11 @@ def markdown(rows: Sequence[dict], summary: Sequence[dict], paired: Sequence[dic
                      "–" if not np.isfinite(p["ci"][0]) else f"{p['ci'][0]:+.3g} … {p['ci'][1]:+.3g}",
                      p["verdict"]] for p in paired]) if paired else "(one motion: no pairs)"
     scans = "each world's whole route" if grid.n_scans is None else f"the first {grid.n_scans} scans"
-    return (f"### consistency3d: vehicle NEES, accuracy and speed by motion ({scans})\n\n"
+    based = ("".join(f"{w}'s runs start from the settings of its --config (noise: "
+                     f"odometry σ {', '.join(f'{v:.3g}' for v in b.noise.odometry_sigma)}, measurement "
+                     f"inflation {b.noise.measurement_inflation:.3g}); " for w, b in grid.bases)
+             + "every other world's from the defaults of `sigmaslam run`.\n\n") if grid.bases else ""
+    return (f"### consistency3d: vehicle NEES, accuracy and speed by motion ({scans})\n\n{based}"
             f"NEES band of one run (two-sided {pct} %, χ²₆): [{lo:.3f}, {hi:.3f}], counted from scan "
             f"{FIRST_SCAN} (scan 0 is the given first pose); a run passes when its "
             f"NEES is inside in ≥ {100 * FRACTION_GOAL:.0f} % of the scans and its time average is in "
@@ -312,6 +327,6 @@ def run_grid(grid: Grid, out: str | os.PathLike[str], workers: int | None = None
             progress(f"{job[0]} seed {job[1]}", len(rows) // (len(grid.filters) * len(grid.motions)),
                      len(jobs), time.perf_counter() - started)
 
-    args = [(out, w, s, grid.scans(w), grid.filters, grid.motions) for w, s in jobs]
+    args = [(out, w, s, grid.scans(w), grid.filters, grid.motions, grid.base(w)) for w, s in jobs]
     run_jobs(run_world, args, lambda i, new: finished(jobs[i], new), n_workers)
     return (out / "table.md").read_text(encoding="utf-8")

@@ -28,21 +28,36 @@ from ..choices import MOTIONS
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Processes, one world × seed each (default: one per CPU; 1: in this process).")
 @click.option("--quick", is_flag=True, help="A smoke run: 30 scans of seeds 0 and 1 unless given.")
+@click.option("--config", "configs", multiple=True, metavar="WORLD=FILE",
+              help="Run WORLD from the settings of a `sigmaslam run` configuration file (e.g. one "
+                   "`sigmaslam calibrate` wrote on another seed) instead of the defaults; repeatable.")
 def consistency3d(worlds: str, seeds: str | None, scans: str | None, filters: str, motions: str, out: Path,
-                  workers: int | None, quick: bool) -> None:
+                  workers: int | None, quick: bool, configs: tuple[str, ...]) -> None:
     """NEES consistency, accuracy and speed of each filter × motion on every world × seed.
 
     Each world × seed is synthesized and its planes extracted once; every filter × motion runs on
-    the same planes (default settings of `sigmaslam run`, only the motion changed). Prints and
-    writes OUT/table.md and OUT/results.json.
+    the same planes (default settings of `sigmaslam run`, or of a world's --config file, only the
+    filter and motion changed). Prints and writes OUT/table.md and OUT/results.json.
 
     \b
     Examples:
       sigmaslam bench consistency3d --quick --out /tmp/c3d
       sigmaslam bench consistency3d --motions se3,euler --workers 1 --out results/consistency3d
+      sigmaslam calibrate urban10 --out urban.toml && \\
+        sigmaslam bench consistency3d --worlds urban --config urban=urban.toml --out results/c3d-urban
     """
     from ..benchmarks import consistency3d as c3d
     from ..benchmarks.world_runs import parse_scans
+    from ..errors import ParameterError
+    from .config_options import resolve
+    from .configs import RunConfig
+
+    bases = []
+    for item in configs:
+        world, sep, file = item.partition("=")
+        if not sep or not world.strip() or not file.strip():
+            raise ParameterError(f"--config {item!r}: expected WORLD=FILE")
+        bases.append((world.strip(), resolve(RunConfig, Path(file.strip()), (), {}).slam_settings()))
 
     grid = c3d.Grid(
         worlds=c3d.parse_list(worlds, "--worlds"),
@@ -51,6 +66,7 @@ def consistency3d(worlds: str, seeds: str | None, scans: str | None, filters: st
         filters=c3d.parse_list(filters, "--filters"),
         motions=c3d.parse_list(motions, "--motions"),
         n_scans=parse_scans(scans) if scans is not None else (c3d.QUICK_SCANS if quick else None),
+        bases=tuple(bases),
     )
     n_runs = len(grid.worlds) * len(grid.seeds) * len(grid.filters) * len(grid.motions)
     click.echo(f"consistency3d: {n_runs} runs ({len(grid.worlds)} worlds × {len(grid.seeds)} seeds × "
