@@ -170,7 +170,9 @@ class SlamSettings:
 @dataclass
 class StepRecord:
     """What one scan did: the vehicle estimate, the decisions, the time each part took and the pose
-    directions its matched planes constrained (:class:`~sigmaslam.pipeline.constraints.ScanConstraints`)."""
+    directions its matched planes constrained (:class:`~sigmaslam.pipeline.constraints.ScanConstraints`);
+    ``nis``, ``nis_dof`` and ``log_likelihood`` are summed over the scan's filter updates
+    (:class:`~sigmaslam.filter.UpdateRecord`: ``log N(ν; 0, S)``; NaN and 0 without an update)."""
 
     scan: int
     x_vehicle: Array
@@ -185,6 +187,14 @@ class StepRecord:
     nis: float = float("nan")
     nis_dof: int = 0
     merges: list[dict] = field(default_factory=list)
+    log_likelihood: float = float("nan")
+
+
+def _log_likelihood(outcome: StepOutcome) -> float:
+    """The Gaussian log-likelihood of a step's innovations, summed over its updates (NaN: none)."""
+    if not outcome.records:
+        return float("nan")
+    return float(sum(float(np.sum(r.log_likelihood)) for r in outcome.records))
 
 
 def make_rule_for(settings: SlamSettings):
@@ -264,7 +274,8 @@ class PlanarSlam:
         return StepRecord(scan_index, xv, self.state.vehicle_cov[:6, :6].copy(),
                           len(planes), len(outcome.association.matches), len(outcome.new_ids),
                           len(self.state.landmark_ids), self.decisions(outcome, z, R, planes), timings,
-                          constraints, outcome.nis, outcome.nis_dof, outcome.map_events)
+                          constraints, outcome.nis, outcome.nis_dof, outcome.map_events,
+                          _log_likelihood(outcome))
 
     def decisions(self, outcome: StepOutcome, z: Array, R: Array, planes: list) -> list[dict]:
         """The association log rows of one scan, with the measurement as the filter used it (so a batch

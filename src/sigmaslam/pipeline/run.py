@@ -109,6 +109,9 @@ class RunResult:
         covariance_health: the covariance repairs the filter needed (checks, repairs, by operation).
         merges: duplicate landmarks merged, one dict per merge with its scan (``landmark`` kept,
             ``merged`` removed, ``mahalanobis2`` of their difference).
+        log_likelihood: ``(T,)`` per scan, the Gaussian log-likelihood ``Σ log N(ν; 0, S)`` of its
+            filter updates (NaN for a scan without an update): the objective of the likelihood
+            calibration (:mod:`sigmaslam.pipeline.calibrate_scans`).
     """
 
     filter: str
@@ -131,6 +134,7 @@ class RunResult:
     consistency: dict = field(default_factory=dict)
     covariance_health: dict = field(default_factory=dict)
     merges: list[dict] = field(default_factory=list)
+    log_likelihood: Array = field(default_factory=lambda: np.zeros(0))
 
 
 def default_extractor() -> Callable:
@@ -307,6 +311,7 @@ def _run(sequence: Iterator[ScanPlanes], settings: SlamSettings, ground_truth: A
             steps=[r[0] for r in rows]),
         covariance_health=slam.engine.health.as_dict(),
         merges=[{"scan": int(r.scan), **m} for r in records for m in r.merges],
+        log_likelihood=np.array([r.log_likelihood for r in records], dtype=float),
     )
     if motion_prior is not None:  # recorded with the run: its odometry.tum are these controls, not data
         result.settings["motion_prior"] = {"model": "constant_velocity", "sigma": list(motion_prior.sigma),
