@@ -176,7 +176,7 @@ def test_cli_truth_writes_a_file_run_reads(hall, tmp_path, capsys):
     assert main(["calibrate", str(hall), "--out", str(out), "--no-evaluate"]) == 0
     assert "longitudinal relative odometry error" in capsys.readouterr().out
     text = out.read_text(encoding="utf-8")
-    assert "odometry_sigma dx" in text and "measurement_inflation" in text
+    assert "odometry_sigma dx" in text and "quartiles of r²" in text  # both parts were estimated
     from sigmaslam import config as config_tree
     from sigmaslam.cli.configs import RunConfig
 
@@ -185,6 +185,24 @@ def test_cli_truth_writes_a_file_run_reads(hall, tmp_path, capsys):
     assert main(["run", str(hall), "--config", str(out), "--filter", "ekf", "--workers", "0",
                  "--no-figures", "--max-scans", "4", "--out", str(tmp_path / "run")]) == 0
     assert (tmp_path / "run" / "metrics.json").is_file()
+
+
+def test_cli_estimate_limits_what_is_written(hall, tmp_path, capsys):
+    from sigmaslam import config as config_tree
+    from sigmaslam.cli.configs import RunConfig
+
+    default = RunConfig().noise
+    trees = {}
+    for part in ("odometry", "measurement"):
+        out = tmp_path / f"{part}.toml"
+        assert main(["calibrate", str(hall), "--estimate", part, "--no-evaluate", "--out", str(out)]) == 0
+        trees[part] = config_tree.load(RunConfig(), out, fmt="toml").noise
+    capsys.readouterr()
+    odo, meas = trees["odometry"], trees["measurement"]
+    assert odo.odometry_sigma != default.odometry_sigma
+    assert odo.measurement_inflation == default.measurement_inflation
+    assert meas.odometry_sigma == default.odometry_sigma
+    assert meas.measurement_inflation != default.measurement_inflation
 
 
 def test_cli_likelihood_fits_and_prints_before_after(hall, tmp_path, capsys):

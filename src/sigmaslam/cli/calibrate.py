@@ -29,7 +29,7 @@ SCAN_FLAGS = {"dataset_format": "data.format", "max_scans": "data.max_scans"}
 #: the options that only a 2D log takes, and those only a scan dataset takes
 LOG_ONLY = ("robot", "window", "control_noise", "observation_noise", "initial_noise", "max_dt",
             "odometry_bias")
-SCANS_ONLY = ("dataset_format", "max_scans", "fold_bias", "fit_floors")
+SCANS_ONLY = ("dataset_format", "max_scans", "fold_bias", "fit_floors", "estimate")
 METHODS = ("auto", "truth", "likelihood")
 
 
@@ -101,6 +101,8 @@ def _summary(name: str, ev: dict | None) -> str:
 @click.option("--fit-floors/--no-fit-floors", default=True, show_default=True,
               help="scan datasets, truth method: fit a factor on the measurement floors with the "
                    "inflation, or keep the floors and fit the inflation alone")
+@click.option("--estimate", type=click.Choice(("both", "odometry", "measurement")), default="both",
+              show_default=True, help="scan datasets, truth method: which part of [noise] to estimate")
 @click.option("--no-evaluate", is_flag=True, help="skip the before/after filter runs")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="base slam2d (log) or run (scans) configuration (TOML); the written file is it with "
@@ -112,7 +114,7 @@ def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, me
               robust: str, filter_: str, max_evaluations: int | None, fit_fraction: float,
               control_noise: str | None, observation_noise: str | None, initial_noise: str | None,
               max_dt: float | None, odometry_bias: bool, dataset_format: str | None, max_scans: int | None,
-              fold_bias: bool, fit_floors: bool, no_evaluate: bool, config_file: Path | None,
+              fold_bias: bool, fit_floors: bool, estimate: str, no_evaluate: bool, config_file: Path | None,
               params: tuple[str, ...]) -> None:
     """Estimate the noise of SOURCE, a 2D log (a slam2d config) or a scan dataset (a run config).
 
@@ -155,7 +157,7 @@ def calibrate(ctx: click.Context, source: Path, out: Path, robot: int | None, me
             raise ParameterError(f"{', '.join(bad)}: options of a 2D log; {source} is a scan dataset")
         _calibrate_scans(ctx, source, out, method, robust, filter_, max_evaluations or 30, fit_fraction,
                          {"dataset_format": dataset_format, "max_scans": max_scans}, fold_bias, fit_floors,
-                         no_evaluate, config_file, params)
+                         estimate, no_evaluate, config_file, params)
         return
     if bad := given_options(SCANS_ONLY):
         raise ParameterError(f"{', '.join(bad)}: options of a scan dataset; {source} is a 2D log")
@@ -253,10 +255,12 @@ def _scan_summary(name: str, ev: dict | None) -> str:
 
 def _calibrate_scans(ctx: click.Context, source: Path, out: Path, method: str, robust: str, filter_: str,
                      max_evaluations: int, fit_fraction: float, values: dict, fold_bias: bool,
-                     fit_floors: bool, no_evaluate: bool, config_file: Path | None,
+                     fit_floors: bool, estimate: str, no_evaluate: bool, config_file: Path | None,
                      params: tuple[str, ...]) -> None:
     """``sigmaslam calibrate`` of a scan dataset: read, extract once, calibrate, evaluate, write."""
     import json
+
+    from click.core import ParameterSource
 
     from .. import config as config_tree
     from ..errors import InputError
@@ -289,6 +293,8 @@ def _calibrate_scans(ctx: click.Context, source: Path, out: Path, method: str, r
     truth = dataset_ground_truth(scans)
     if method == "auto":
         method = "truth" if truth is not None else "likelihood"
+    if method == "likelihood" and ctx.get_parameter_source("estimate") is ParameterSource.COMMANDLINE:
+        raise ParameterError("--estimate: the likelihood method fits all three scale factors")
     if method == "truth" and truth is None:
         raise InputError(source, "no ground-truth poses: the truth method needs them "
                                  "(use --method likelihood)")
@@ -303,8 +309,14 @@ def _calibrate_scans(ctx: click.Context, source: Path, out: Path, method: str, r
             raise InputError(world_file, f"not JSON ({exc})") from None
     split = None
     if method == "truth":
-        cal = calibrate_scans_with_truth(sequence, truth, base.noise, world, base.association.min_points,
-                                         robust, fold_bias, fit_floors)
+        planes = None
+        if world is not None and estimate != "odometry":
+            from ..reference.truth import plane_residuals
+
+            planes = plane_residuals([(item.index, item.planes) for item in sequence], truth, world,
+                                     base.noise, base.association.min_points)
+        cal = calibrate_scans_with_truth(sequence, truth, base.noise, planes, robust, fold_bias, fit_floors,
+                                         estimate)
     else:
         cal = calibrate_scans_likelihood(sequence, settings, fit_fraction, max_evaluations)
         split = cal.details["split_scan"]

@@ -14,20 +14,23 @@ folds the bias in as a root-mean-square, ``σ_0 = √(σ² + c²)`` (the default
 The growth with the step length (``odometry_scale``) is the Theil-Sen line of
 ``|e − c| / Φ⁻¹(3/4)`` against the odometry's step length ``‖δp‖``: for ``e ~ N(c, σ(s)²)`` the
 median of ``|e − c|`` is ``Φ⁻¹(3/4) σ(s)``, and the Theil-Sen slope (the median of the pairwise
-slopes, breakdown 29 %) is a median line. It is used only when its 95 % interval excludes zero;
-then ``σ`` is the line's intercept. A scale-like bias (the odometer reads long) shows in the
+slopes, breakdown 29 %) is a median line. It is used only when its interval (95 % over the six
+components together: 1 − 0.05/6 each) lies above zero and its intercept is positive; then ``σ`` is
+the intercept. A scale-like bias (the odometer reads long) shows in the
 longitudinal relative error ``ρ_k = e_p,k · δp_k / ‖δp_k‖²`` (true increments); its robust centre
 and standard error are reported.
 
-**Planes** (:func:`plane_residuals`, :func:`fit_measurement_noise`). Each measured plane ``z`` of
-a scan is labelled with its true plane (``world.json`` of a synthetic world, the matching of
+**Planes** (:func:`fit_measurement_noise`; the residuals come from
+:func:`sigmaslam.reference.truth.plane_residuals`). Each measured plane ``z`` of a scan is labelled
+with its true plane (``world.json`` of a synthetic world, the matching of
 :func:`~sigmaslam.reference.truth.label_planes`), which is put in the sensor frame of the true pose
 (eq 31). The residual is ``e = z ⊟ z_true`` on the tangent of S² × R at the true plane (the
 innovation coordinates of the manifold filter, 3 components) and the filter's noise there is
 ``R(a, f) = a² Tᵀ Σ_fit T + f² Tᵀ F T``: ``a`` the ``measurement_inflation``, ``F`` the floors
-(``normal_floor`` or ``level_normal_floor``, and ``distance_floor``, :func:`plane_measurements`),
-``f`` a common factor on them. The normalized squared residual ``r² = eᵀ R⁻¹ e`` of a consistent
-noise model is χ²(3). ``a`` (and ``f``, when fitted) make the quartiles of ``r²`` those of χ²(3):
+(``normal_floor`` or ``level_normal_floor``, and ``distance_floor``, as
+:func:`~sigmaslam.slam.planes.plane_measurements` applies them), ``f`` a common factor on them
+(:func:`floor_matrix`). The normalized squared residual ``r² = eᵀ R⁻¹ e`` of a consistent noise
+model is χ²(3). ``a`` (and ``f``, when fitted) make the quartiles of ``r²`` those of χ²(3):
 least squares on the log-quantiles at 1/4, 1/2, 3/4 (a wrong label, up to a quarter of the planes,
 does not move them). With ``f`` fixed at 1 only ``a`` is fitted, to the median; when the floors
 alone already give a median ``r²`` below χ²₃'s, no inflation can, and the floors are reported as
@@ -45,16 +48,13 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, stats
 
 from ..errors import ParameterError
-from ..features.scoring import planes_in_sensor_frame
-from ..reference.truth import label_planes, world_planes
-from ..slam.manifolds import OrientedPlane
 from ..slam.planes import LEVEL_ANGLE_DEG, odometry_increment
 from .calibration import MAD_FACTOR, RobustScale, robust_scale
 
 Array = NDArray[np.float64]
 
 __all__ = ["MIN_PLANES", "MIN_STEPS", "ODOMETRY_NAMES", "MeasurementFit", "OdometryFit", "PlaneResiduals",
-           "fit_measurement_noise", "normalized_residuals", "odometry_noise", "plane_residuals"]
+           "fit_measurement_noise", "floor_matrix", "normalized_residuals", "odometry_noise"]
 
 #: the filter's odometry components
 ODOMETRY_NAMES = ("dx", "dy", "dz", "dalpha", "dbeta", "dgamma")
@@ -62,6 +62,8 @@ ODOMETRY_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 #: fewest odometry steps with truth, and fewest labelled planes, a calibration accepts
 MIN_STEPS = 10
 MIN_PLANES = 20
+#: the confidence of each component's slope interval: 95 % over the six components together (Bonferroni)
+SLOPE_CONFIDENCE = 1.0 - 0.05 / 6
 #: the quantiles of r² matched to χ²(3), and the bounds of the fitted factors
 QUANTILES = (0.25, 0.5, 0.75)
 FACTOR_BOUNDS = (1e-3, 1e3)
@@ -82,8 +84,8 @@ class OdometryFit:
         spread: the robust scale of each component's errors (centre = bias, σ, its standard error).
         bias_se: the standard error of each bias, ``σ/√n``.
         slope, slope_interval: the Theil-Sen slope of the σ line against the step length and its
-            95 % interval; intercept: its σ at a zero step.
-        scale_used: whether the slope was significant (its interval excludes zero).
+            interval (:data:`SLOPE_CONFIDENCE`); intercept: its σ at a zero step.
+        scale_used: whether the slope was significant (its interval above zero, a positive intercept).
         relative_bias, relative_bias_se: the robust centre of the longitudinal relative error ρ
             (a scale error of the odometer) and its standard error.
         steps: the number of steps; step_length: their median length (m).
@@ -123,11 +125,11 @@ class OdometryFit:
 
 
 def _sigma_line(y: Array, s: Array) -> tuple[float, float, float, float]:
-    """Theil-Sen ``y ≈ a + b s``: ``(a, b, b_low, b_high)`` with the 95 % interval of ``b``; a slope of
-    0 with an infinite interval when the step lengths do not vary."""
+    """Theil-Sen ``y ≈ a + b s``: ``(a, b, b_low, b_high)`` with the :data:`SLOPE_CONFIDENCE` interval of
+    ``b``; a slope of 0 with an infinite interval when the step lengths do not vary."""
     if np.ptp(s) <= 1e-9 * max(float(np.max(np.abs(s))), 1.0):
         return float(np.median(y)), 0.0, -math.inf, math.inf
-    res = stats.theilslopes(y, s, alpha=0.95)
+    res = stats.theilslopes(y, s, alpha=SLOPE_CONFIDENCE)
     return float(res.intercept), float(res.slope), float(res.low_slope), float(res.high_slope)
 
 
@@ -154,11 +156,11 @@ def odometry_noise(errors: ArrayLike, odometry: ArrayLike, truth: ArrayLike, met
     sigma, scale, slopes, intervals, intercepts, used = [], [], [], [], [], []
     for j, sc in enumerate(spread):
         a, b, lo, hi = _sigma_line(np.abs(e[:, j] - sc.center) * MAD_FACTOR, s)
-        significant = lo > 0.0 or hi < 0.0
-        base = max(a, 0.0) if significant else sc.sigma
+        # a growth only: Q cannot shrink with the step, and a line through a negative σ at ‖δp‖ = 0
+        # extrapolates a short range of step lengths beyond what it supports
+        significant = lo > 0.0 and a > 0.0
+        base = a if significant else sc.sigma
         slope = b if significant else 0.0
-        if significant and slope < 0.0:  # a σ shrinking with the step: Q cannot express it
-            base, slope, significant = sc.sigma, 0.0, False
         sigma.append(math.hypot(base, sc.center) if fold_bias else base)
         scale.append(slope)
         slopes.append(b)
@@ -205,52 +207,13 @@ class PlaneResiduals:
         return int(self.residual.shape[0])
 
 
-def _floor_matrix(z: Array, noise) -> Array:
-    """``F = diag(σ_n², σ_n², σ_n², σ_d²)`` of each plane ``z`` ``(M, 4)`` (:func:`plane_measurements`)."""
+def floor_matrix(z: Array, noise) -> Array:
+    """``F = diag(σ_n², σ_n², σ_n², σ_d²)`` of each plane ``z`` ``(M, 4)``, σ_n the level or the other
+    normal floor of ``noise`` as :func:`~sigmaslam.slam.planes.plane_measurements` chooses it."""
     level = np.abs(z[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG))
     sn = np.where(level, noise.level_normal_floor, noise.normal_floor)
     diag = np.stack([sn, sn, sn, np.full(len(z), noise.distance_floor)], axis=1) ** 2
     return np.einsum("ki,ij->kij", diag, np.eye(4))
-
-
-def plane_residuals(scans: Sequence[tuple[int, Sequence]], truth: ArrayLike, world: dict, noise,
-                    min_points: int = 0) -> PlaneResiduals:
-    """The residuals of the measured planes of ``scans`` (``(index, planes)`` pairs, planes as the
-    extractor returns them) against the true planes of ``world`` (a ``world.json`` dict) seen from the
-    true poses ``truth[index]``, with the fit and floor covariances of ``noise`` (module docstring).
-    Planes with fewer than ``min_points`` points (``association.min_points``) are left out, as the
-    filter leaves them out."""
-    truth = np.asarray(truth, dtype=float)
-    ids, true_planes, _ = world_planes(world)
-    M = OrientedPlane()
-    res, fit, floor, scan_of, level = [], [], [], [], []
-    measured = 0
-    for index, planes in scans:
-        planes = [p for p in planes if p.n_points >= min_points]
-        measured += len(planes)
-        if not planes or not len(ids) or index >= len(truth):
-            continue
-        z = np.array([p.vector for p in planes], dtype=float)
-        labels = label_planes(z, [p.centroid for p in planes], truth[index], world, [p.hull for p in planes])
-        keep = [i for i, lab in enumerate(labels) if lab is not None]
-        if not keep:
-            continue
-        rows = np.array([int(np.flatnonzero(ids == labels[i])[0]) for i in keep])
-        n_l, d_l = planes_in_sensor_frame(true_planes[rows, :3], true_planes[rows, 3], truth[index])
-        zt = np.concatenate([n_l, d_l[:, None]], axis=1)
-        zk = z[keep]
-        zt *= np.where(np.sum(zt[:, :3] * zk[:, :3], axis=1) < 0.0, -1.0, 1.0)[:, None]
-        B = M.basis(zt)
-        res.append(M.local(zk, zt, basis=B))
-        fit.append(M.chart_noise(np.array([planes[i].covariance for i in keep], dtype=float), zt, basis=B))
-        floor.append(M.chart_noise(_floor_matrix(zk, noise), zt, basis=B))
-        scan_of.append(np.full(len(keep), index))
-        level.append(np.abs(zk[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG)))
-    if not res:
-        return PlaneResiduals(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3)),
-                              np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), measured)
-    return PlaneResiduals(np.concatenate(res), np.concatenate(fit), np.concatenate(floor),
-                          np.concatenate(scan_of).astype(np.int64), np.concatenate(level), measured)
 
 
 def normalized_residuals(res: PlaneResiduals, inflation: float, floor_factor: float = 1.0) -> Array:
@@ -300,13 +263,14 @@ class MeasurementFit:
                 **self.details}
 
 
-def _quantile_misfit(res: PlaneResiduals, log_a: float, log_f: float) -> float:
-    q = np.quantile(normalized_residuals(res, math.exp(log_a), math.exp(log_f)), QUANTILES)
-    target = stats.chi2.ppf(QUANTILES, PLANE_DOF)
+def _quantile_misfit(res: PlaneResiduals, log_a: float, log_f: float, quantiles: Sequence[float]) -> float:
+    q = np.quantile(normalized_residuals(res, math.exp(log_a), math.exp(log_f)), quantiles)
+    target = stats.chi2.ppf(quantiles, PLANE_DOF)
     return float(np.sum((np.log(np.maximum(q, 1e-300)) - np.log(target)) ** 2))
 
 
-def fit_measurement_noise(res: PlaneResiduals, inflation: float, fit_floors: bool = True) -> MeasurementFit:
+def fit_measurement_noise(res: PlaneResiduals, inflation: float, fit_floors: bool = True,
+                          quantiles: Sequence[float] = QUANTILES) -> MeasurementFit:
     """``measurement_inflation`` (and a factor on the floors with ``fit_floors``) so that the normalized
     squared residuals of ``res`` follow χ²(3) (module docstring); ``inflation`` is the current value
     (the 'before' and the fit's start)."""
@@ -314,7 +278,7 @@ def fit_measurement_noise(res: PlaneResiduals, inflation: float, fit_floors: boo
     if n < MIN_PLANES:
         raise ParameterError(f"only {n} measured planes matched a true plane: the measurement calibration "
                              f"needs at least {MIN_PLANES}")
-    chi_q = stats.chi2.ppf(QUANTILES, PLANE_DOF)
+    chi_q = stats.chi2.ppf(quantiles, PLANE_DOF)
     upper = stats.chi2.ppf(0.95, PLANE_DOF)
     before = normalized_residuals(res, inflation, 1.0)
     floors_only = float(np.median(normalized_residuals(res, FACTOR_BOUNDS[0], 1.0)))
@@ -323,7 +287,7 @@ def fit_measurement_noise(res: PlaneResiduals, inflation: float, fit_floors: boo
     a: float | None
     if fit_floors:
         x0 = np.array([math.log(max(inflation, FACTOR_BOUNDS[0])), 0.0])
-        opt = optimize.minimize(lambda x: _quantile_misfit(res, x[0], x[1]), x0, method="Powell",
+        opt = optimize.minimize(lambda x: _quantile_misfit(res, x[0], x[1], quantiles), x0, method="Powell",
                                 bounds=[(lo, hi), (lo, hi)], options={"xtol": 1e-3, "ftol": 1e-6})
         a, f = math.exp(float(opt.x[0])), math.exp(float(opt.x[1]))
         details = {"quantile_misfit": float(opt.fun), "optimizer_evaluations": int(opt.nfev)}
@@ -349,9 +313,9 @@ def fit_measurement_noise(res: PlaneResiduals, inflation: float, fit_floors: boo
     m3 = stats.chi2.ppf(0.5, PLANE_DOF)
     se_median = math.sqrt(0.25 / n) / stats.chi2.pdf(m3, PLANE_DOF)
     se = (a if a is not None else float("nan")) * 0.5 * se_median / m3
-    quantiles = {"p": list(QUANTILES), "chi2": [float(v) for v in chi_q],
-                 "before": [float(v) for v in np.quantile(before, QUANTILES)],
-                 "after": [float(v) for v in np.quantile(after, QUANTILES)]}
+    table = {"p": list(quantiles), "chi2": [float(v) for v in chi_q],
+             "before": [float(v) for v in np.quantile(before, quantiles)],
+             "after": [float(v) for v in np.quantile(after, quantiles)]}
     details["level_planes"] = int(np.count_nonzero(res.level))
-    return MeasurementFit(a, f, fit_floors, float(se), quantiles, float(np.mean(before <= upper)),
+    return MeasurementFit(a, f, fit_floors, float(se), table, float(np.mean(before <= upper)),
                           float(np.mean(after <= upper)), floors_only, n, res.measured, message, details)

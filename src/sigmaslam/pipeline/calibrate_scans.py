@@ -6,7 +6,8 @@ here reads a file or prints.
 
 **With truth** (:func:`calibrate_scans_with_truth`): the odometry noise from the per-step
 odometry errors against the truth increments and the plane measurement noise from the measured
-planes against the true planes (when the dataset has them), the estimators of
+planes against the true planes (when the dataset has them; the residuals are made by
+:func:`sigmaslam.reference.truth.plane_residuals`, a layer above, and passed in), the estimators of
 :mod:`sigmaslam.eval.scan_calibration`. No filter run.
 
 **Without truth** (:func:`calibrate_scans_likelihood`): maximum likelihood of the filter's own
@@ -44,9 +45,9 @@ from ..eval.scan_calibration import (
     ODOMETRY_UNITS,
     MeasurementFit,
     OdometryFit,
+    PlaneResiduals,
     fit_measurement_noise,
     odometry_noise,
-    plane_residuals,
 )
 from .calibrate2d import MAX_SCALE, nis_inside
 from .metrics import odometry_errors
@@ -56,9 +57,11 @@ from .scans import ScanPlanes
 
 Array = NDArray[np.float64]
 
-__all__ = ["NEES_DOF", "ScanCalibration", "calibrate_scans_likelihood", "calibrate_scans_with_truth",
-           "evaluate_scan_noise", "nees_summary_from"]
+__all__ = ["ESTIMATES", "NEES_DOF", "ScanCalibration", "calibrate_scans_likelihood",
+           "calibrate_scans_with_truth", "evaluate_scan_noise", "nees_summary_from", "scaled_noise"]
 
+#: what the truth method estimates (``--estimate``)
+ESTIMATES = ("both", "odometry", "measurement")
 #: the vehicle pose's degrees of freedom (the NEES) and the first scan counted (0 is the anchor)
 NEES_DOF = 6
 FIRST_SCAN = 1
@@ -105,7 +108,7 @@ def _odometry_lines(fit: OdometryFit, method: str) -> list[str]:
     for j, (name, unit) in enumerate(zip(ODOMETRY_NAMES, ODOMETRY_UNITS)):
         sc = fit.spread[j]
         how = (f"{method} σ {sc.sigma:.3g} ±{sc.sigma_se:.2g}" if not fit.scale_used[j] else
-               f"Theil-Sen σ line {fit.intercept[j]:.3g} + {fit.slope[j]:.3g}·‖δp‖ (95% slope "
+               f"Theil-Sen σ line {fit.intercept[j]:.3g} + {fit.slope[j]:.3g}·‖δp‖ (slope interval "
                f"{fit.slope_interval[j][0]:.3g}…{fit.slope_interval[j][1]:.3g})")
         fold = f", bias {sc.center:+.3g} ±{fit.bias_se[j]:.2g} folded in as √(σ² + bias²)" if fit.fold_bias \
             else f", bias {sc.center:+.3g} ±{fit.bias_se[j]:.2g} (not in σ)"
@@ -137,33 +140,44 @@ def _measurement_lines(fit: MeasurementFit, noise: NoiseSettings, before: NoiseS
 
 
 def calibrate_scans_with_truth(sequence: Sequence[ScanPlanes], truth: Array, noise: NoiseSettings,
-                               world: dict | None = None, min_points: int = 0, method: str = "trimmed",
-                               fold_bias: bool = True, fit_floors: bool = True) -> ScanCalibration:
-    """The odometry noise (and, with the true planes of ``world``, the plane measurement noise) of the
-    extracted ``sequence`` against the true poses ``truth`` (by scan index); ``noise`` is the starting
-    noise (its other keys are kept). Module docstring; the estimators are
-    :func:`~sigmaslam.eval.scan_calibration.odometry_noise` and
+                               planes: PlaneResiduals | None = None, method: str = "trimmed",
+                               fold_bias: bool = True, fit_floors: bool = True,
+                               estimate: str = "both") -> ScanCalibration:
+    """The odometry noise of the extracted ``sequence`` against the true poses ``truth`` (by scan
+    index) and, given the residuals of its planes against the true planes (``planes``:
+    :func:`sigmaslam.reference.truth.plane_residuals`, made with ``noise``), the plane measurement
+    noise; ``noise`` is the starting noise (its other keys are kept). ``estimate``
+    (:data:`ESTIMATES`) limits the calibration to the odometry or to the measurement part. Module
+    docstring; the estimators are :func:`~sigmaslam.eval.scan_calibration.odometry_noise` and
     :func:`~sigmaslam.eval.scan_calibration.fit_measurement_noise`."""
+    if estimate not in ESTIMATES:
+        raise ParameterError(f"unknown estimate {estimate!r}: choose one of {', '.join(ESTIMATES)}")
     if len(sequence) < MIN_STEPS + 1:
         raise ParameterError(f"only {len(sequence)} scans: the calibration needs at least {MIN_STEPS + 1}")
     odo = _odometry(sequence)
     gt = _truth_of(sequence, truth)
     ofit = odometry_noise(odometry_errors(odo, gt), odo, gt, method, fold_bias)
-    new = replace(noise, odometry_sigma=ofit.sigma, odometry_scale=ofit.scale)
-    estimated = ["odometry_sigma", "odometry_scale"]
+    details: dict = {"odometry": ofit.to_dict(), "robust_method": method, "estimate": estimate}
     lines = _odometry_lines(ofit, method)
-    details: dict = {"odometry": ofit.to_dict(), "robust_method": method}
-    if world is None:
+    if estimate == "measurement":
+        new, estimated = noise, []
+        lines = [f"(not written: --estimate measurement) {line}" for line in lines]
+    else:
+        new = replace(noise, odometry_sigma=ofit.sigma, odometry_scale=ofit.scale)
+        estimated = ["odometry_sigma", "odometry_scale"]
+    if estimate == "odometry":
+        details["measurement"] = {"skipped": "--estimate odometry"}
+    elif planes is None:
         details["measurement"] = {"skipped": "no true planes (world.json)"}
         lines.append("measurement noise: not calibrated (the dataset has no true planes, world.json); "
                      "the base configuration's measurement_inflation and floors are kept")
     else:
-        scans = [(item.index, item.planes) for item in sequence]
-        res = plane_residuals(scans, truth, world, noise, min_points)
-        mfit = fit_measurement_noise(res, noise.measurement_inflation, fit_floors)
+        mfit = fit_measurement_noise(planes, noise.measurement_inflation, fit_floors)
         details["measurement"] = mfit.to_dict()
         if mfit.inflation is None:
             lines.append(f"measurement noise: not calibrated ({mfit.message}); pass --fit-floors")
+            if not estimated:
+                raise ParameterError(f"nothing calibrated: {mfit.message}")
         else:
             f = mfit.floor_factor
             new = replace(new, measurement_inflation=mfit.inflation,

@@ -6,7 +6,8 @@ the true plane whose normal is within ``max_angle`` degrees, whose ``d`` is with
 metres, and whose polygon is within ``max_gap`` metres of the measured hull (or, without a hull, of
 the measured centroid) in the plane's own 2D coordinates, so two walls on one infinite plane but far
 apart stay apart; among several, the smallest ``|Δd| + gap`` wins. Planes matching no true plane
-(clutter, a segment bridging a corner) get ``None``.
+(clutter, a segment bridging a corner) get ``None``. :func:`plane_residuals` gives the labelled
+planes' residuals against their true planes (the measurement part of ``sigmaslam calibrate``).
 
 :func:`map_truth` counts, for a finished run, the duplicate landmarks and the wrong matches against
 those labels. Two true planes that one plane explains within the sensor's noise over the region a
@@ -28,7 +29,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..eval.scan_calibration import PlaneResiduals, floor_matrix
+from ..features.scoring import planes_in_sensor_frame
+from ..slam.manifolds import OrientedPlane
 from ..slam.plane_map import convex_polygon, plane_coordinates, polygon_distance
+from ..slam.planes import LEVEL_ANGLE_DEG
 
 Array = NDArray[np.float64]
 
@@ -257,3 +262,45 @@ def map_truth(
                     labelled=sum(len(v) for v in members.values()), unlabelled=unlabelled,
                     shared=shared, merges=len(merges), clutter_landmarks=len(used - set(members)),
                     extra_landmarks=sum(c - 1 for c in majority.values()), joined=joined)
+
+
+def plane_residuals(scans: Sequence[tuple[int, Sequence]], truth: ArrayLike, world: dict, noise,
+                    min_points: int = 0) -> PlaneResiduals:
+    """The residuals (:class:`~sigmaslam.eval.scan_calibration.PlaneResiduals`) of the measured
+    planes of ``scans`` (``(index, planes)`` pairs, planes as the extractor returns them) against the
+    true planes of ``world`` (a ``world.json`` dict) seen from the true poses ``truth[index]``, with
+    the fit and floor covariances of ``noise``: ``z ⊟ z_true`` on the tangent of S² × R at the true
+    plane put in the sensor frame (eq 31), the innovation coordinates of the manifold filter
+    (:mod:`sigmaslam.eval.scan_calibration`, docs/calibration.md). Planes with fewer than
+    ``min_points`` points (``association.min_points``) are left out, as the filter leaves them out."""
+    truth = np.asarray(truth, dtype=float)
+    ids, true_planes, _ = world_planes(world)
+    M = OrientedPlane()
+    res, fit, floor, scan_of, level = [], [], [], [], []
+    measured = 0
+    for index, planes in scans:
+        planes = [p for p in planes if p.n_points >= min_points]
+        measured += len(planes)
+        if not planes or not len(ids) or index >= len(truth):
+            continue
+        z = np.array([p.vector for p in planes], dtype=float)
+        labels = label_planes(z, [p.centroid for p in planes], truth[index], world, [p.hull for p in planes])
+        keep = [i for i, lab in enumerate(labels) if lab is not None]
+        if not keep:
+            continue
+        rows = np.array([int(np.flatnonzero(ids == labels[i])[0]) for i in keep])
+        n_l, d_l = planes_in_sensor_frame(true_planes[rows, :3], true_planes[rows, 3], truth[index])
+        zt = np.concatenate([n_l, d_l[:, None]], axis=1)
+        zk = z[keep]
+        zt *= np.where(np.sum(zt[:, :3] * zk[:, :3], axis=1) < 0.0, -1.0, 1.0)[:, None]
+        B = M.basis(zt)
+        res.append(M.local(zk, zt, basis=B))
+        fit.append(M.chart_noise(np.array([planes[i].covariance for i in keep], dtype=float), zt, basis=B))
+        floor.append(M.chart_noise(floor_matrix(zk, noise), zt, basis=B))
+        scan_of.append(np.full(len(keep), index))
+        level.append(np.abs(zk[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG)))
+    if not res:
+        return PlaneResiduals(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3)),
+                              np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), measured)
+    return PlaneResiduals(np.concatenate(res), np.concatenate(fit), np.concatenate(floor),
+                          np.concatenate(scan_of).astype(np.int64), np.concatenate(level), measured)
