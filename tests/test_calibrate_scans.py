@@ -182,6 +182,9 @@ def test_cli_truth_writes_a_file_run_reads(hall, tmp_path, capsys):
 
     tree = config_tree.load(RunConfig(), out, fmt="toml")
     assert tree.noise.odometry_sigma != RunConfig().noise.odometry_sigma
+    from sigmaslam.benchmarks.calibrate3d import file_noise
+
+    assert file_noise(out) == tree.noise  # the benchmark reads [noise] as run --config does
     assert main(["run", str(hall), "--config", str(out), "--filter", "ekf", "--workers", "0",
                  "--no-figures", "--max-scans", "4", "--out", str(tmp_path / "run")]) == 0
     assert (tmp_path / "run" / "metrics.json").is_file()
