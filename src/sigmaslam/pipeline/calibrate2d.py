@@ -36,7 +36,8 @@ from .slam2d import Slam2DSettings, resolve_settings, run_slam2d
 
 Array = NDArray[np.float64]
 
-__all__ = ["MAX_SCALE", "calibrate_likelihood", "evaluate_noise", "nis_inside", "slice_log"]
+__all__ = ["MAX_SCALE", "calibrate_likelihood", "check_fit_options", "evaluate_noise", "likelihood_objective",
+           "nis_inside", "slice_log"]
 
 
 def slice_log(log: Log2D, t_end: float) -> Log2D:
@@ -87,6 +88,37 @@ def evaluate_noise(log: Log2D, settings: Slam2DSettings, split_time: float | Non
 MAX_SCALE = 1000.0
 
 
+def check_fit_options(fit_fraction: float, max_evaluations: int) -> None:
+    """Raise unless the fitted share is in (0, 1) and at least one evaluation is allowed."""
+    if not 0.0 < fit_fraction < 1.0:
+        raise ParameterError(f"the fitted fraction must be in (0, 1), got {fit_fraction}")
+    if max_evaluations < 1:
+        raise ParameterError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+
+
+def likelihood_objective(run: Callable[[NDArray[np.float64]], object], bound: float,
+                         progress: Callable[[int, float], None] | None = None) -> Callable[[NDArray], float]:
+    """The objective of a likelihood calibration: ``θ ↦ −Σ_k log N(ν_k; 0, S_k)``, the summed
+    innovation log-likelihoods (``log_likelihood``) of the filter run ``run(θ)`` over log-scale
+    factors θ; infinite outside ``|θ_i| ≤ bound`` or when the run fails. ``progress(evaluations,
+    value)`` after each run."""
+    evaluations = [0]
+
+    def objective(theta: NDArray[np.float64]) -> float:
+        if np.any(np.abs(theta) > bound):
+            return float("inf")
+        try:
+            value = -float(np.nansum(run(theta).log_likelihood))
+        except SigmaslamError:
+            value = float("inf")
+        evaluations[0] += 1
+        if progress is not None:
+            progress(evaluations[0], value)
+        return value if math.isfinite(value) else float("inf")
+
+    return objective
+
+
 def calibrate_likelihood(log: Log2D, settings: Slam2DSettings, fit_fraction: float = 0.7,
                          max_evaluations: int = 60,
                          progress: Callable[[int, float], None] | None = None) -> Calibration:
@@ -94,10 +126,7 @@ def calibrate_likelihood(log: Log2D, settings: Slam2DSettings, fit_fraction: flo
     docstring). ``settings`` (:class:`~sigmaslam.pipeline.slam2d.Slam2DSettings`) holds the filter
     and the starting σ (else the log's NOISE records); the first ``fit_fraction`` of the log's time
     span is fitted, the rest held out. ``progress(evaluations, objective)`` after each evaluation."""
-    if not 0.0 < fit_fraction < 1.0:
-        raise ParameterError(f"the fitted fraction must be in (0, 1), got {fit_fraction}")
-    if max_evaluations < 1:
-        raise ParameterError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    check_fit_options(fit_fraction, max_evaluations)
     base = resolve_settings(log, settings)
     times = np.unique(np.concatenate([log.odometry_t, log.observation_t, log.truth_t]))
     split = float(times[0] + fit_fraction * (times[-1] - times[0]))
@@ -110,25 +139,15 @@ def calibrate_likelihood(log: Log2D, settings: Slam2DSettings, fit_fraction: flo
         raise ParameterError("the likelihood calibration scales the starting control σ: give values > 0 "
                              "(--control-noise)")
     nu = u0.size
-    bound = math.log(MAX_SCALE)
-    evaluations = [0]
 
     def noise(theta: Array) -> tuple[tuple[float, ...], tuple[float, ...]]:
         return tuple(map(float, u0 * np.exp(theta[:nu]))), tuple(map(float, z0 * np.exp(theta[nu:])))
 
-    def objective(theta: Array) -> float:
-        if np.any(np.abs(theta) > bound):
-            return float("inf")
+    def run(theta: Array):
         cu, cz = noise(theta)
-        try:
-            res = run_slam2d(fit_log, replace(base, control_noise=cu, observation_noise=cz))
-            value = -float(np.nansum(res.log_likelihood))
-        except SigmaslamError:
-            value = float("inf")
-        evaluations[0] += 1
-        if progress is not None:
-            progress(evaluations[0], value)
-        return value if math.isfinite(value) else float("inf")
+        return run_slam2d(fit_log, replace(base, control_noise=cu, observation_noise=cz))
+
+    objective = likelihood_objective(run, math.log(MAX_SCALE), progress)
 
     x0 = np.zeros(nu + 2)
     simplex = np.vstack([x0, x0 + 0.5 * np.eye(nu + 2)])  # a factor e^0.5 ≈ 1.65 on each σ

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
-from ..errors import ParameterError, SigmaslamError
+from ..errors import ParameterError
 from ..eval.metrics import chi2_band
 from ..eval.scan_calibration import (
     MIN_STEPS,
@@ -49,7 +49,7 @@ from ..eval.scan_calibration import (
     fit_measurement_noise,
     odometry_noise,
 )
-from .calibrate2d import MAX_SCALE, nis_inside
+from .calibrate2d import MAX_SCALE, check_fit_options, likelihood_objective, nis_inside
 from .metrics import odometry_errors
 from .planar import NoiseSettings, SlamSettings
 from .run import run_planar_slam
@@ -244,10 +244,7 @@ def calibrate_scans_likelihood(sequence: Sequence[ScanPlanes], settings: SlamSet
     """Maximum likelihood of the innovations over the three log-scale factors (module docstring), on
     the first ``fit_fraction`` of the scans of ``sequence``; ``settings`` holds the filter and the
     starting noise. ``progress(evaluations, objective)`` after each filter run."""
-    if not 0.0 < fit_fraction < 1.0:
-        raise ParameterError(f"the fitted fraction must be in (0, 1), got {fit_fraction}")
-    if max_evaluations < 1:
-        raise ParameterError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    check_fit_options(fit_fraction, max_evaluations)
     split = round(fit_fraction * len(sequence))
     if split < MIN_STEPS + 1 or len(sequence) - split < 1:
         raise ParameterError(f"{len(sequence)} scans: the likelihood fit needs at least {MIN_STEPS + 1} "
@@ -255,19 +252,10 @@ def calibrate_scans_likelihood(sequence: Sequence[ScanPlanes], settings: SlamSet
     fit_part = list(sequence[:split])
     base = settings.noise
     bound = math.log(MAX_SCALE)
-    evaluations = [0]
-
-    def objective(theta: Array) -> float:
-        try:
-            res = run_planar_slam(fit_part, settings.filter, workers=0,
-                                  settings=replace(settings, noise=scaled_noise(base, theta)))
-            value = -float(np.nansum(res.log_likelihood))
-        except SigmaslamError:
-            value = float("inf")
-        evaluations[0] += 1
-        if progress is not None:
-            progress(evaluations[0], value)
-        return value if math.isfinite(value) else float("inf")
+    objective = likelihood_objective(
+        lambda theta: run_planar_slam(fit_part, settings.filter, workers=0,
+                                      settings=replace(settings, noise=scaled_noise(base, theta))),
+        bound, progress)
 
     x0 = np.zeros(3)
     simplex = np.vstack([x0, x0 + 0.5 * np.eye(3)])
