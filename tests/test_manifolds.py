@@ -483,3 +483,52 @@ def test_scale_noise_settings_reject_bad_values():
                 {"odometry_scale_walk": -1e-3}, {"odometry_scale_walk": float("nan")}):
         with pytest.raises(ParameterError, match="odometry_scale"):
             NoiseSettings(**bad)
+
+
+def test_heading_drift_state_is_learned_from_the_planes():
+    """An odometer that reads 2.5 % long and turns 0.01 rad per metre too far, four planes: both
+    states of ``manifold-odometer`` converge to the truth within four of their own posterior
+    standard deviations; with both zero the motion is that of ``manifold``."""
+    from sigmaslam.slam.planes import OdometerManifoldMotion
+
+    motion = OdometerManifoldMotion(walk=1e-4, yaw_walk=1e-5)
+    x7 = ManifoldMotion.initial_mean(np.eye(4))
+    u = np.r_[0.4, 0.1, 0.0, 0.0, 0.0, 0.05]
+    assert np.allclose(motion(np.r_[x7, 0.0, 0.0], u)[:7], ManifoldMotion()(x7, u), atol=MAP_TOL)
+    m, o, a = make_plane_models("manifold-odometer", 1e-4, 1e-5)
+    engine = SlamEngine(make_rule("ukf"), m, o, a)
+    state = SlamState.initial(m.initial_mean(np.eye(4)),
+                              np.diag([1e-6] * 3 + [1e-8] * 3 + [0.05**2, 0.005**2]))
+    planes = np.array([[1.0, 0.0, 0.0, -20.0], [0.0, 1.0, 0.0, -15.0], [0.0, 0.0, 1.0, 1.5],
+                       [np.cos(0.3), np.sin(0.3), 0.0, 12.0]])
+    rng = np.random.default_rng(17)
+    T = np.eye(4)
+    R = np.diag([1e-6] * 3 + [1e-4])
+    for k in range(60):
+        dT = np.eye(4)
+        dT[:3, :3] = rpy_to_matrix(np.array([0.0, 0.0, 0.03]))
+        dT[:3, 3] = [0.3, 0.0, 0.0]
+        T = T @ dT
+        u = (np.r_[1.025 * dT[:3, 3], 0.0, 0.0, 0.03 + 0.01 * 0.3]
+             + rng.normal(0, 1e-3, 6) * [1, 1, 1, 0.1, 0.1, 0.1])
+        engine.predict(state, u, np.diag([1e-6] * 3 + [1e-8] * 3))
+        z = o(ManifoldMotion.initial_mean(T), planes)
+        z[:, 3] += rng.normal(0, 1e-2, 4)
+        if k == 0:
+            engine.augment(state, [0, 1, 2, 3], z, np.broadcast_to(R, (4, 4, 4)))
+        else:
+            engine.update(state, [0, 1, 2, 3], z, np.broadcast_to(R, (4, 4, 4)))
+    s, sd_s = state.vehicle[7], math.sqrt(state.vehicle_cov[6, 6])
+    b, sd_b = state.vehicle[8], math.sqrt(state.vehicle_cov[7, 7])
+    assert sd_s < 0.01 and abs(s - 0.025) < 4 * sd_s, (s, sd_s)
+    assert sd_b < 0.005 and abs(b - 0.01) < 4 * sd_b, (b, sd_b)
+
+
+def test_heading_drift_noise_settings_reject_bad_values():
+    from sigmaslam.errors import ParameterError
+    from sigmaslam.pipeline.planar import NoiseSettings
+
+    for bad in ({"odometry_yaw_bias_sigma": 0.0}, {"odometry_yaw_bias_sigma": float("inf")},
+                {"odometry_yaw_bias_walk": -1e-4}, {"odometry_yaw_bias_walk": float("nan")}):
+        with pytest.raises(ParameterError, match="odometry_yaw_bias"):
+            NoiseSettings(**bad)
