@@ -11,12 +11,11 @@ RULE_NAMES = ("ekf", "ukf", "ckf", "rspkf")
 MODES = ("partial", "full")
 #: point-landmark data association: the dataset's ids, gated nearest neighbour, JCBB
 ASSOCIATIONS = ("known", "nn", "jcbb")
-#: the planar formulations: on manifolds (SO(3) × R³ and S² × R; with the odometer's scale, and its heading
-#: drift per metre, as states),
+#: the planar formulations: on manifolds (SO(3) × R³ and S² × R; with the odometer's scale as a state),
 #: the vector state with exact SE(3) composition, the paper's additive Euler (eq 30)
-MOTIONS = ("manifold", "manifold-scale", "manifold-odometer", "se3", "euler")
+MOTIONS = ("manifold", "manifold-scale", "se3", "euler")
 #: the formulations whose covariances live on tangent spaces (docs/manifolds.md)
-TANGENT_MOTIONS = ("manifold", "manifold-scale", "manifold-odometer")
+TANGENT_MOTIONS = ("manifold", "manifold-scale")
 #: the M-estimation losses of a robust measurement update (``filter.RobustLoss``)
 ROBUST_KINDS = ("huber", "student_t")
 #: the alignment of an estimated trajectory to the truth before its APE: none, rigid, with scale

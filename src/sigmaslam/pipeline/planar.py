@@ -65,14 +65,9 @@ class NoiseSettings:
         distance_floor: floor on the standard deviation of d (m).
         initial_sigma: standard deviation of the first pose (position m, angles rad); the map is
             anchored at the first ``.pose``.
-        odometry_scale_sigma: ``motion = "manifold-scale"`` or ``"manifold-odometer"``: prior
-            standard deviation of the odometer's scale error ``s`` (it reports ``(1 + s) δp``), mean 0.
+        odometry_scale_sigma: ``motion = "manifold-scale"``: prior standard deviation of the
+            odometer's scale error ``s`` (it reports ``(1 + s) δp``), mean 0.
         odometry_scale_walk: ... and its random walk, standard deviation per √m driven.
-        odometry_yaw_bias_sigma: ``motion = "manifold-odometer"``: prior standard deviation of the
-            odometer's heading drift ``b`` (rad per metre driven; it reports a yaw increment too
-            large by ``b ‖δp‖``), mean 0; 0.005 rad/m is 0.29°/m, a few times the systematic heading
-            drift of an uncalibrated wheel odometer.
-        odometry_yaw_bias_walk: ... and its random walk, rad/m per √m driven.
         slip_inflation, slip_min_planes: slip recovery. When at least ``slip_min_planes`` planes
             miss every gate and no more planes match than miss
             (:class:`~sigmaslam.slam.step.SlipRecovery`), the prediction is redone with ``Q``
@@ -93,8 +88,6 @@ class NoiseSettings:
     initial_sigma: tuple[float, float] = (1e-3, 1e-4)
     odometry_scale_sigma: float = 0.05
     odometry_scale_walk: float = 1e-3
-    odometry_yaw_bias_sigma: float = 0.005
-    odometry_yaw_bias_walk: float = 1e-4
     slip_inflation: float = 10.0
     slip_min_planes: int = 2
     slip_partial: bool = True
@@ -106,12 +99,6 @@ class NoiseSettings:
         if not (np.isfinite(self.odometry_scale_walk) and self.odometry_scale_walk >= 0.0):
             raise ParameterError(f"noise.odometry_scale_walk must be a number ≥ 0, got "
                                  f"{self.odometry_scale_walk}")
-        if not (np.isfinite(self.odometry_yaw_bias_sigma) and self.odometry_yaw_bias_sigma > 0.0):
-            raise ParameterError(f"noise.odometry_yaw_bias_sigma must be a positive number, got "
-                                 f"{self.odometry_yaw_bias_sigma}")
-        if not (np.isfinite(self.odometry_yaw_bias_walk) and self.odometry_yaw_bias_walk >= 0.0):
-            raise ParameterError(f"noise.odometry_yaw_bias_walk must be a number ≥ 0, got "
-                                 f"{self.odometry_yaw_bias_walk}")
 
     @classmethod
     def calibrated(cls, odometry: Array, truth: Array, **overrides) -> NoiseSettings:
@@ -236,8 +223,7 @@ class PlanarSlam:
         self.settings = settings
         self.map = PlaneMap()
         noise = settings.noise
-        motion, observation, augmentation = make_plane_models(settings.motion, noise.odometry_scale_walk,
-                                                              noise.odometry_yaw_bias_walk)
+        motion, observation, augmentation = make_plane_models(settings.motion, noise.odometry_scale_walk)
         engine = SlamEngine(make_rule_for(settings), motion, observation, augmentation, mode=settings.mode,
                             sequential=settings.sequential)
         self.stage_seconds: dict[str, float] = {}
@@ -253,10 +239,9 @@ class PlanarSlam:
         step = SlamStep(engine, associator, landmark_map=landmark_map, recovery=recovery, update_policy=guard)
         self.slam_step = time_stages(step, self.stage_seconds)
         sp, sa = noise.initial_sigma
-        extra = getattr(motion, "manifold", None)  # odometer states after the pose: scale, heading drift
+        extra = getattr(motion, "manifold", None)  # odometry-error states after the pose
         extra = 0 if extra is None else extra.tangent_size - 6
-        priors = [noise.odometry_scale_sigma, noise.odometry_yaw_bias_sigma][:extra]
-        P0 = np.diag([sp**2] * 3 + [sa**2] * 3 + [v**2 for v in priors])
+        P0 = np.diag([sp**2] * 3 + [sa**2] * 3 + [noise.odometry_scale_sigma**2] * extra)
         self.state = SlamState.initial(initial_vehicle_mean(motion, initial_pose), P0)
 
     @property

@@ -223,36 +223,30 @@ class RotationTranslation:
 
 
 class RotationTranslationScale(RotationTranslation):
-    """The pose with ``extra`` odometer parameters after it (default one: the scale error ``s``):
-    mean ``[p, q, e]`` (``7 + extra`` numbers), tangent ``[δp, δθ, δe]`` (``6 + extra``); the pose
-    part as :class:`RotationTranslation`, the parameters Euclidean, ``e = ê + δe``."""
+    """The pose with the odometer's scale error: mean ``[p, q, s]`` (8 numbers), tangent
+    ``[δp, δθ, δs]`` (7); the pose part as :class:`RotationTranslation`, ``s = ŝ + δs``."""
 
-    def __init__(self, extra: int = 1):
-        if int(extra) < 1:
-            raise ValueError(f"RotationTranslationScale needs at least one extra parameter, got {extra}")
-        self.extra = int(extra)
-        self.mean_size = 7 + self.extra
-        self.tangent_size = 6 + self.extra
+    mean_size = 8
+    tangent_size = 7
 
     def retract(self, x: ArrayLike, delta: ArrayLike) -> Array:
         x = np.asarray(x, dtype=float)
         delta = np.asarray(delta, dtype=float)
         pose = super().retract(x[..., :7], delta[..., :6])
-        e = x[..., 7:] + delta[..., 6:]
-        return np.concatenate([pose, np.broadcast_to(e, (*pose.shape[:-1], self.extra))], axis=-1)
+        s = x[..., 7:8] + delta[..., 6:7]
+        return np.concatenate([pose, np.broadcast_to(s, (*pose.shape[:-1], 1))], axis=-1)
 
     def local(self, y: ArrayLike, x: ArrayLike) -> Array:
         y = np.asarray(y, dtype=float)
         x = np.asarray(x, dtype=float)
         pose = super().local(y[..., :7], x[..., :7])
-        de = y[..., 7:] - x[..., 7:]
-        return np.concatenate([pose, np.broadcast_to(de, (*pose.shape[:-1], self.extra))], axis=-1)
+        ds = y[..., 7:8] - x[..., 7:8]
+        return np.concatenate([pose, np.broadcast_to(ds, (*pose.shape[:-1], 1))], axis=-1)
 
     def transport(self, delta: ArrayLike) -> Array:
-        """``blockdiag(I, J_r(δθ), I)`` (:meth:`RotationTranslation.transport`)."""
+        """``blockdiag(I, J_r(δθ), 1)`` (:meth:`RotationTranslation.transport`)."""
         delta = np.asarray(delta, dtype=float)
-        n = self.tangent_size
-        J = np.broadcast_to(np.eye(n), (*delta.shape[:-1], n, n)).copy()
+        J = np.broadcast_to(np.eye(7), (*delta.shape[:-1], 7, 7)).copy()
         J[..., :6, :6] = super().transport(delta[..., :6])
         return J
 

@@ -235,105 +235,51 @@ class ScaledManifoldMotion(ManifoldMotion):
     """
 
     name = "manifold-scale"
-    control_size = 6
+    state_size = RotationTranslationScale.mean_size
+    manifold = RotationTranslationScale()
 
     def __init__(self, walk: float = 1e-3):
         self.walk = float(walk)
-        self.manifold = RotationTranslationScale(1)
-        self.state_size = self.manifold.mean_size
-
-    def true_increment(self, xv: Array, u: Array) -> Array:
-        """The increment ``[δp, δα, δβ, δγ]`` the pose part moves by, from the reading ``u``."""
-        dp = u[..., :3] / (1.0 + xv[..., 7:8])
-        lead = np.broadcast_shapes(dp.shape[:-1], u.shape[:-1])
-        return np.concatenate([np.broadcast_to(dp, (*lead, 3)), np.broadcast_to(u[..., 3:6], (*lead, 3))],
-                              axis=-1)
 
     def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
         xv = np.asarray(xv, dtype=float)
         u = np.asarray(u, dtype=float)
-        pose = ManifoldMotion.__call__(self, xv[..., :7], self.true_increment(xv, u))
-        e = xv[..., 7:]
-        return np.concatenate([pose, np.broadcast_to(e, (*pose.shape[:-1], e.shape[-1]))], axis=-1)
+        s = xv[..., 7:8]
+        dp = u[..., :3] / (1.0 + s)
+        lead = np.broadcast_shapes(dp.shape[:-1], u.shape[:-1])
+        scaled = np.concatenate([np.broadcast_to(dp, (*lead, 3)), np.broadcast_to(u[..., 3:6], (*lead, 3))],
+                                axis=-1)
+        pose = super().__call__(xv[..., :7], scaled)
+        return np.concatenate([pose, np.broadcast_to(s, (*pose.shape[:-1], 1))], axis=-1)
 
     def process_noise(self, u: ArrayLike) -> Array:
-        """The odometer parameters' random-walk variances of one step, on the tangent (zero on the
-        pose): ``walk² · ‖δp_u‖`` each."""
-        n = self.manifold.tangent_size
-        Q = np.zeros((n, n))
-        step = float(np.linalg.norm(np.asarray(u, dtype=float)[..., :3]))
-        walks = np.broadcast_to(np.asarray(self.walks(), dtype=float), (n - 6,))
-        Q[6:, 6:] = np.diag(walks**2 * step)
+        """The scale's random-walk variance of one step, on the 7-D tangent (zero on the pose)."""
+        Q = np.zeros((7, 7))
+        Q[6, 6] = self.walk**2 * float(np.linalg.norm(np.asarray(u, dtype=float)[..., :3]))
         return Q
 
-    def walks(self) -> tuple[float, ...]:
-        """The random-walk density of each odometer parameter (σ per √m driven)."""
-        return (self.walk,)
-
     def initial_mean(self, pose: ArrayLike) -> Array:  # type: ignore[override]
-        """``[p, q, 0, …]`` of a 4×4 pose."""
-        return np.concatenate([ManifoldMotion.initial_mean(pose), np.zeros(self.manifold.extra)])
-
-
-class OdometerManifoldMotion(ScaledManifoldMotion):
-    """:class:`ScaledManifoldMotion` with the odometer's heading drift as a second state
-    (``motion = "manifold-odometer"``): the two systematic errors of a wheel odometer (Borenstein
-    and Feng's unequal wheel diameters and wrong wheelbase show as a yaw error that grows with the
-    distance driven; the mean wheel diameter as the scale).
-
-    The mean is ``[p, q, s, b]``: the odometer reports ``(1 + s) δp`` and a yaw increment too large by
-    ``b`` per metre, so the pose moves by ``δp_u / (1 + s)`` and the reported rotation followed by
-    ``Rz(−b ‖δp‖)`` (``‖δp‖`` the true step length), ``b`` a random walk like ``s`` with its own
-    density (``yaw_walk``, rad/m per √m).
-    """
-
-    name = "manifold-odometer"
-
-    def __init__(self, walk: float = 1e-3, yaw_walk: float = 1e-4):
-        super().__init__(walk)
-        self.yaw_walk = float(yaw_walk)
-        self.manifold = RotationTranslationScale(2)
-        self.state_size = self.manifold.mean_size
-
-    def __call__(self, xv: ArrayLike, u: ArrayLike) -> Array:
-        xv = np.asarray(xv, dtype=float)
-        u = np.asarray(u, dtype=float)
-        inc = self.true_increment(xv, u)
-        moved = ManifoldMotion.__call__(self, xv[..., :7], inc)
-        drift = -xv[..., 8] * np.sqrt(np.sum(inc[..., :3] ** 2, axis=-1))
-        half = 0.5 * drift
-        qz = np.zeros((*np.shape(half), 4))
-        qz[..., 2], qz[..., 3] = np.sin(half), np.cos(half)
-        q = quaternion_product(moved[..., 3:7], qz)
-        q *= 1.0 / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
-        e = np.broadcast_to(xv[..., 7:], (*moved.shape[:-1], 2))
-        return np.concatenate([moved[..., :3], q, e], axis=-1)
-
-    def walks(self) -> tuple[float, ...]:
-        return (self.walk, self.yaw_walk)
+        """``[p, q, 0]`` of a 4×4 pose."""
+        return np.concatenate([ManifoldMotion.initial_mean(pose), [0.0]])
 
 
 def make_motion(name: str):
     """The motion model called ``name``: ``"manifold"`` (default: SO(3) × R³, tangent covariance),
-    ``"manifold-scale"`` / ``"manifold-odometer"`` (with the odometer's scale, and its heading drift,
-    as states), ``"se3"`` (exact composition on the roll/pitch/yaw vector) or ``"euler"`` (the
-    paper's eq 30)."""
-    models = dict(zip(MOTIONS, (ManifoldMotion, ScaledManifoldMotion, OdometerManifoldMotion, SE3Motion,
-                                AdditiveEulerMotion), strict=True))
+    ``"se3"`` (exact composition on the roll/pitch/yaw vector) or ``"euler"`` (the paper's eq 30)."""
+    models = dict(zip(MOTIONS, (ManifoldMotion, ScaledManifoldMotion, SE3Motion, AdditiveEulerMotion),
+                      strict=True))
     if name not in models:
         raise ParameterError(f"unknown motion model {name!r}: choose one of {', '.join(MOTIONS)}")
     return models[name]()
 
 
-def make_plane_models(motion: str, scale_walk: float | None = None, yaw_walk: float | None = None) -> tuple:
-    """``(motion, observation, augmentation)`` of a formulation: on manifolds for the ``manifold``
-    ones (planes on S² × R, 3-D covariance blocks; ``scale_walk`` and ``yaw_walk`` the random walks
-    of the odometer states), the 4-D planes of eq 20 for ``"se3"`` and ``"euler"``."""
+def make_plane_models(motion: str, scale_walk: float | None = None) -> tuple:
+    """``(motion, observation, augmentation)`` of a formulation: on manifolds for ``"manifold"`` and
+    ``"manifold-scale"`` (planes on S² × R, 3-D covariance blocks; ``scale_walk`` the latter's
+    random walk), the 4-D planes of eq 20 for ``"se3"`` and ``"euler"``."""
     model = make_motion(motion)
     if scale_walk is not None and isinstance(model, ScaledManifoldMotion):
         model.walk = float(scale_walk)
-    if yaw_walk is not None and isinstance(model, OdometerManifoldMotion):
-        model.yaw_walk = float(yaw_walk)
     if isinstance(model, ManifoldMotion):
         return model, ManifoldPlaneObservation(), ManifoldPlaneAugmentation()
     return model, PlaneObservation(), PlaneAugmentation()
