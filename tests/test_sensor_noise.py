@@ -18,14 +18,17 @@ from sigmaslam.datasets.sensor import (
 )
 from sigmaslam.datasets.uos import UosDataset, write_points, write_pose
 from sigmaslam.errors import ParameterError
-from sigmaslam.features.extract import PlaneExtractor, extract_planes
+from sigmaslam.features.extract import ExtractionSettings, PlaneExtractor, extract_planes, segment_features
 from sigmaslam.features.fit import (
+    adjusted_planes,
     fit_planes_labelled,
     fit_planes_weighted,
+    noise_scatter,
     orient_toward_origin,
     plane_covariance,
     plane_covariance_heteroscedastic,
 )
+from sigmaslam.features.noise import RangeNoise
 from sigmaslam.slam.planes import tangent_basis
 
 MODELS = [LidarNoise(0.02, np.deg2rad(0.1)), DepthCameraNoise(KINECT_DEPTH_K, 0.5, 518.0, 519.0)]
@@ -140,6 +143,9 @@ def test_worlds_declare_their_sensor(tmp_path):
     hall = sensor_from_world_json({"type": "depth camera", "depth_noise_k": 0.001425, "fx": 577.0,
                                    "fy": 579.0})
     assert hall == DepthCameraNoise(0.001425, 0.0, 577.0, 579.0)
+    limited = sensor_from_world_json({"type": "depth camera", "depth_noise_k": 0.001425, "max_depth": 5.0})
+    assert limited.max_depth == 5.0 and hall.uncensored_depth() is None
+    assert limited.uncensored_depth() == pytest.approx(5.0 - 3.0 * 0.001425 * 25.0, rel=1e-15)
     assert sensor_from_world_json({"type": "unknown"}) is None
     write_points(tmp_path / "scan000.3d", np.array([[100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0, 0, 100.0]]))
     write_pose(tmp_path / "scan000.pose", np.eye(4))
@@ -152,6 +158,9 @@ def test_sensor_settings_in_the_run_configuration():
     config = apply(RunConfig(), parse_params(["sensor.model=lidar", "sensor.range_sigma=0.05"]), "--param")
     assert config.sensor.resolve(DepthCameraNoise()) == LidarNoise(0.05, 0.0)
     assert RunConfig().sensor.resolve(DepthCameraNoise()) == DepthCameraNoise()
+    assert not RunConfig().sensor.adjusted_fit
+    adjusted = apply(RunConfig(), parse_params(["sensor.adjusted_fit=true"]), "--param")
+    assert adjusted.extractor().__self__.adjust
     assert SensorSettings(model="residuals").resolve(LidarNoise(0.02)) is None
     with pytest.raises(ParameterError):
         SensorSettings(model="sonar")
@@ -185,3 +194,81 @@ def test_plain_fit_covariance_under_heteroscedastic_noise_matches_monte_carlo():
     ratio = np.var(est, axis=0, ddof=1) / np.diag(predicted)
     assert np.all(np.abs(ratio - 1.0) < 5.0 * np.sqrt(2.0 / (runs - 1))), ratio
     assert np.mean(scale == 1.0) > 0.99
+
+
+def _oblique_wall(rng: np.random.Generator, n: int, z_far: float) -> np.ndarray:
+    """Points of the wall y = −2 m (normal +y) seen by a forward camera at 60-70° incidence, true
+    depths 3.6 m to ``z_far``, heights −0.5 to 1.4 m: the hall's walls near the image's edge."""
+    z = rng.uniform(3.6, z_far, n)
+    return np.column_stack([z, np.full(n, -2.0), rng.uniform(-0.5, 1.4, n)])
+
+
+def _depth_noise(base: np.ndarray, runs: int, rng: np.random.Generator) -> np.ndarray:
+    """``runs`` noisy copies ``(runs, N, 3)``: each point moves along its ray by ``k z² ε``."""
+    ray = base / base[:, :1]
+    eps = rng.standard_normal((runs, len(base)))
+    return base[None] + (KINECT_DEPTH_K * base[:, 0] ** 2 * eps)[..., None] * ray[None]
+
+
+def _tangent_errors(normal: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``[n, d] − [n_true, d_true]`` on the tangent basis of the true wall ``(0, 1, 0), 2``."""
+    B = np.zeros((4, 3))
+    B[:3, :2] = tangent_basis(np.array([0.0, 1.0, 0.0]))
+    B[3, 2] = 1.0
+    return (np.column_stack([normal, d]) - [0.0, 1.0, 0.0, 2.0]) @ B
+
+
+def test_adjusted_fit_removes_the_tilt_of_depth_errors_along_oblique_rays():
+    """2000 noisy copies of an oblique wall (700 points): the plain fit's normal is tilted by several
+    of its own standard deviations (errors along the rays have a share in the wall's tangent, so the
+    noise scatter has cross terms with the normal), the adjusted fit's mean error is within 4
+    standard errors of zero, and its spread is the predicted covariance within 5 standard errors of
+    a variance estimate."""
+    rng = np.random.default_rng(12)
+    cam = DepthCameraNoise(KINECT_DEPTH_K, 0.0)
+    N, runs = 700, 2000
+    base = _oblique_wall(rng, N, 4.9)
+    pts = _depth_noise(base, runs, rng).reshape(-1, 3)
+    lab = np.repeat(np.arange(runs), N)
+    plain = orient_toward_origin(fit_planes_labelled(pts, lab, runs))
+    noise = noise_scatter(cam.point_covariance(pts), lab, runs)
+    adjusted = orient_toward_origin(adjusted_planes(plain, noise))
+    s2 = cam.normal_variance(pts, np.take(adjusted.normal, lab, axis=0))
+    C, _ = plane_covariance_heteroscedastic(pts, lab, adjusted, s2)
+    B = np.zeros((4, 3))
+    B[:3, :2] = tangent_basis(np.array([0.0, 1.0, 0.0]))
+    B[3, 2] = 1.0
+    predicted = np.einsum("ki,mkl,lj->mij", B, C, B).mean(axis=0)
+    sd = np.sqrt(np.diag(predicted))
+    e_plain = _tangent_errors(plain.normal, plain.d)
+    e_adj = _tangent_errors(adjusted.normal, adjusted.d)
+    se = np.std(e_adj, axis=0, ddof=1) / np.sqrt(runs)
+    assert np.max(np.abs(e_plain.mean(axis=0)) / sd) > 1.0      # the plain fit's bias, in its own σ
+    assert np.all(np.abs(e_adj.mean(axis=0)) < 4.0 * se), e_adj.mean(axis=0) / se
+    ratio = np.var(e_adj, axis=0, ddof=1) / np.diag(predicted)
+    assert np.all(np.abs(ratio - 1.0) < 5.0 * np.sqrt(2.0 / (runs - 1))), ratio
+
+
+def test_planes_are_fitted_on_the_pixels_the_depth_limit_does_not_censor():
+    """A wall that runs past the camera's 5 m limit, pixels dropped where the *measured* depth is
+    beyond it (as the hall's camera does): the extractor's planes (400 copies, one segment each)
+    have a mean error within 4 standard errors of zero with the limit declared; without it the
+    censored errors near 5 m (pulled toward the camera) bias the fit."""
+    rng = np.random.default_rng(13)
+    N, runs = 900, 400
+    base = _oblique_wall(rng, N, 5.3)
+    noisy = _depth_noise(base, runs, rng)
+    kept = noisy[..., 0] <= 5.0
+    pts = noisy[kept]
+    lab = np.repeat(np.arange(runs), N).reshape(runs, N)[kept]
+    params = ExtractionSettings(min_points=3, min_area=0.0, min_width=0.0, max_rms_factor=1e6)
+    noise = RangeNoise.given(pts, 0.05, 0.0, 1e-3)
+    errors = {}
+    for limit in (5.0, None):
+        sensor = DepthCameraNoise(KINECT_DEPTH_K, 0.0, max_depth=limit)
+        planes = segment_features(pts, lab, noise, params, sensor=sensor, adjust=True)
+        assert len(planes) == runs
+        errors[limit] = _tangent_errors(np.array([p.normal for p in planes]), np.array([p.d for p in planes]))
+    se = np.std(errors[5.0], axis=0, ddof=1) / np.sqrt(runs)
+    assert np.all(np.abs(errors[5.0].mean(axis=0)) < 4.0 * se), errors[5.0].mean(axis=0) / se
+    assert np.max(np.abs(errors[None].mean(axis=0)) / se) > 4.0

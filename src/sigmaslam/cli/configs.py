@@ -269,7 +269,8 @@ class RunConfig:
         from ..features.extract import PlaneExtractor
 
         s = self.sensor
-        return PlaneExtractor(self.extraction, s.resolve, s.flatness_probability, s.weighted_fit).extract
+        return PlaneExtractor(self.extraction, s.resolve, s.flatness_probability, s.weighted_fit,
+                              s.adjusted_fit).extract
 
 
 # --------------------------------------------------------------------------- slam2d

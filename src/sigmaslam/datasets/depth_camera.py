@@ -15,8 +15,10 @@ disparity standard deviation of 1/2 pixel. This gives σ_z ≈ 3.6 cm at 5 m; th
 reports random errors "from a few millimeters up to about 4 cm at the maximum range" (5 m), which
 would be k ≈ 1.6e-3 m⁻¹. (The two factors are quoted from memory of the paper; only the abstract's
 figure could be checked here.) The noisy point stays on its pixel's
-ray: ``p = (z̃ / z) p_true``. Depths outside ``[min_depth, max_depth]`` (0.5-5 m) are invalid (no
-return), as the Kinect reports 0 there. Disparity quantization and the Kinect's lateral noise are
+ray: ``p = (z̃ / z) p_true``. Measured depths outside ``[min_depth, max_depth]`` (0.5-5 m) are
+invalid (no return), as the Kinect reports 0 there; near 5 m the kept depths are therefore censored
+(biased toward the camera), which the extractor's ``sensor.adjusted_fit`` allows for
+(docs/noise.md, "The plane's (n, d)"). Disparity quantization and the Kinect's lateral noise are
 not modelled.
 
 Rays are in sigmaslam's sensor frame (x forward along the optical axis, y left, z up); the grid

@@ -48,6 +48,9 @@ KINECT_DEPTH_K = 2.85e-5 * 0.5 * 100.0
 DEPTH_PIXEL_SIGMA = 0.5
 #: the Kinect's focal length (pixels, 640 × 480), used when a depth sensor's intrinsics are unknown
 KINECT_FOCAL = 525.0
+#: a depth camera's pixels whose true depth is within this many σ_z of ``max_depth`` are left out of
+#: the plane fits: their measured depths were kept only when the error pulled them inside the limit
+CENSORED_SIGMAS = 3.0
 #: the sensor models by name (``[sensor] model``)
 SENSOR_MODELS = ("dataset", "lidar", "depth_camera", "residuals")
 
@@ -99,12 +102,17 @@ class DepthCameraNoise:
 
     The depth z is the sensor-frame x coordinate (the optical axis); ``fx`` is the focal length in
     pixels of the image's horizontal axis (sensor y), ``fy`` of its vertical axis (sensor z).
+    ``max_depth`` (m, None when unknown): the camera drops the pixels whose *measured* depth exceeds
+    it, so near it the kept depths are censored (their errors are biased toward the camera); the
+    extractor then fits each plane only on the pixels that plane puts well inside the limit
+    (:data:`CENSORED_SIGMAS`, :func:`sigmaslam.features.extract.segment_features`).
     """
 
     depth_k: float = KINECT_DEPTH_K
     pixel_sigma: float = DEPTH_PIXEL_SIGMA
     fx: float = KINECT_FOCAL
     fy: float = KINECT_FOCAL
+    max_depth: float | None = None
     kind = "depth_camera"
 
     def __post_init__(self) -> None:
@@ -112,6 +120,15 @@ class DepthCameraNoise:
         _positive(self.pixel_sigma, "depth camera pixel_sigma", zero_ok=True)
         _positive(self.fx, "depth camera fx")
         _positive(self.fy, "depth camera fy")
+        if self.max_depth is not None:
+            _positive(self.max_depth, "depth camera max_depth")
+
+    def uncensored_depth(self) -> float | None:
+        """The largest true depth whose measured depth is kept with probability ≥ Φ(3) (m):
+        ``max_depth − 3 k max_depth²`` (:data:`CENSORED_SIGMAS`); None without ``max_depth``."""
+        if self.max_depth is None:
+            return None
+        return self.max_depth - CENSORED_SIGMAS * self.depth_k * self.max_depth**2
 
     def point_covariance(self, points: ArrayLike) -> Array:
         """``Σ_p = σ_z² q qᵀ + (z σ_px)² diag(0, 1/f_x², 1/f_y²)`` of points ``(N, 3)``: ``(N, 3, 3)``."""
@@ -135,7 +152,7 @@ class DepthCameraNoise:
 
     def to_dict(self) -> dict:
         return {"model": self.kind, "depth_k": self.depth_k, "pixel_sigma": self.pixel_sigma,
-                "fx": self.fx, "fy": self.fy}
+                "fx": self.fx, "fy": self.fy, "max_depth": self.max_depth}
 
 
 SensorNoise = LidarNoise | DepthCameraNoise
@@ -145,13 +162,16 @@ def sensor_from_world_json(scanner: dict) -> SensorNoise | None:
     """The noise model of a synthetic world's ``world.json`` ``"scanner"`` entry (None when unknown).
 
     The campus's rotating laser and the urban lidar have Gaussian range noise ``range_noise`` and no
-    beam-angle noise; the hall's depth camera ``σ_z = depth_noise_k z²`` and no lateral noise.
+    beam-angle noise; the hall's depth camera ``σ_z = depth_noise_k z²``, no lateral noise, and its
+    ``max_depth`` (the simulator drops measured depths beyond it).
     """
     if not isinstance(scanner, dict):
         return None
     if scanner.get("type") == "depth camera" and "depth_noise_k" in scanner:
         fx, fy = float(scanner.get("fx", KINECT_FOCAL)), float(scanner.get("fy", KINECT_FOCAL))
-        return DepthCameraNoise(float(scanner["depth_noise_k"]), 0.0, fx, fy)
+        limit = scanner.get("max_depth")
+        return DepthCameraNoise(float(scanner["depth_noise_k"]), 0.0, fx, fy,
+                                None if limit is None else float(limit))
     if "range_noise" in scanner:
         return LidarNoise(float(scanner["range_noise"]), 0.0)
     return None
@@ -184,6 +204,7 @@ class SensorSettings:
     focal_length: float = KINECT_FOCAL
     flatness_probability: float = 0.999
     weighted_fit: bool = False
+    adjusted_fit: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in SENSOR_MODELS:

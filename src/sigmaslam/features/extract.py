@@ -45,9 +45,11 @@ from ..datasets.sensor import SensorNoise
 from ..errors import ParameterError
 from .fit import (
     PlaneFit,
+    adjusted_planes,
     fit_plane,
     fit_planes_labelled,
     fit_planes_weighted,
+    noise_scatter,
     normal_noise_variance,
     orient_toward_origin,
     plane_covariance,
@@ -811,7 +813,7 @@ def seen_not_edge_on(points: Array, order: IntArray, starts: IntArray, d: Array,
 def segment_features(
     points: Array, labels: IntArray, noise: RangeNoise, params: ExtractionSettings,
     fits: PlaneFit | None = None, sensor: SensorNoise | None = None, flatness_probability: float = 0.999,
-    weighted: bool = False,
+    weighted: bool = False, adjust: bool = False,
 ) -> list[PlaneFeature]:
     """Fit every segment, reject the unfit ones, and build the :class:`PlaneFeature` of the rest.
 
@@ -821,7 +823,9 @@ def segment_features(
     fit's covariance under that noise (:func:`~sigmaslam.features.fit.plane_covariance_heteroscedastic`),
     or with ``weighted`` the weighted fit's ``(n, d)`` and covariance
     (:func:`~sigmaslam.features.fit.fit_planes_weighted`); the extents (centroid, scatter, hull) stay
-    those of the plain fit.
+    those of the plain fit. ``adjust`` (plain fit with a sensor model): the ``(n, d)`` come from the
+    scatter less the sensor noise's expected share (:func:`~sigmaslam.features.fit.adjusted_planes`),
+    which removes the tilt that errors along oblique rays give the plain fit.
     """
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     if n_labels == 0:
@@ -848,12 +852,21 @@ def segment_features(
             sigma2 = noise.of_segments(labels, fits.normal) ** 2
         cov = plane_covariance(fits, sigma2)
     else:
-        sigma2 = _point_variances(points, labels, fits, sensor)
         if weighted:
+            sigma2 = _point_variances(points, labels, fits, sensor)
             w = fit_planes_weighted(points, labels, len(fits), sigma2, flatness_probability)
             normal, offset, cov, scale = w.normal, w.d, w.covariance, w.noise_scale
         else:
-            cov, scale = plane_covariance_heteroscedastic(points, labels, fits, sigma2, flatness_probability)
+            fit_labels, planes = labels, fits
+            if adjust:
+                planes = _adjusted(points, labels, n_labels, sensor)
+                fit_labels = _uncensored_labels(points, labels, planes, sensor)
+                if fit_labels is not labels:
+                    planes = _adjusted(points, fit_labels, n_labels, sensor)
+            sigma2 = _point_variances(points, fit_labels, planes, sensor)
+            cov, scale = plane_covariance_heteroscedastic(points, fit_labels, planes, sigma2,
+                                                          flatness_probability)
+            normal, offset = planes.normal, planes.d
     features: list[PlaneFeature] = []
     for m in np.flatnonzero(ok):
         idx = order[starts[m]:starts[m + 1]]
@@ -873,6 +886,48 @@ def segment_features(
 #: smallest point standard deviation along a normal used as a weight (m): a lidar beam that grazes
 #: a surface exactly has σ_n = 0 in the model without beam-angle noise
 MIN_POINT_SIGMA = 1e-4
+
+
+def _adjusted(points: Array, labels: IntArray, n_labels: int, sensor: SensorNoise) -> PlaneFit:
+    """The planes of the segments ``labels`` fitted on the scatter less the sensor noise's share
+    (:func:`~sigmaslam.features.fit.adjusted_planes`), oriented toward the sensor."""
+    fits = fit_planes_labelled(points, labels, n_labels)
+    return orient_toward_origin(adjusted_planes(fits, _noise_scatter(points, labels, n_labels, sensor)))
+
+
+def _uncensored_labels(points: Array, labels: IntArray, planes: PlaneFit, sensor: SensorNoise) -> IntArray:
+    """``labels`` without the pixels whose depth on their segment's plane exceeds the camera's
+    uncensored depth (:meth:`~sigmaslam.datasets.sensor.DepthCameraNoise.uncensored_depth`), or
+    ``labels`` itself when nothing is dropped (no depth limit, a lidar, or no pixel that far).
+
+    A pixel's ray at unit depth is ``q = p / z`` (the noisy point stays on its ray); the plane
+    ``nᵀx + d = 0`` puts it at depth ``−d / nᵀq``, which, unlike the measured depth, does not
+    depend on the pixel's own error, so selecting on it does not bias the kept errors. A segment
+    that would keep fewer than 3 points keeps all of them.
+    """
+    limit = getattr(sensor, "uncensored_depth", lambda: None)()
+    if limit is None:
+        return labels
+    pos = np.flatnonzero(labels >= 0)
+    p = points[pos]
+    lab = labels[pos]
+    nq = np.einsum("ij,ij->i", np.take(planes.normal, lab, axis=0), p) / np.where(p[:, 0] > 0, p[:, 0], 1.0)
+    depth = np.where(nq < 0.0, -np.take(planes.d, lab) / np.where(nq < 0.0, nq, -1.0), np.inf)
+    drop = depth > limit
+    if not np.any(drop):
+        return labels
+    kept = np.bincount(lab[~drop], minlength=len(planes))
+    drop &= kept[lab] >= 3
+    out = labels.copy()
+    out[pos[drop]] = -1
+    return out
+
+
+def _noise_scatter(points: Array, labels: IntArray, n_labels: int, sensor: SensorNoise) -> Array:
+    """Each segment's expected scatter of the sensor's point noise, ``(1 − 1/N) Σ_i Σ_{p_i}``
+    (:func:`~sigmaslam.features.fit.noise_scatter`), ``(n_labels, 3, 3)``."""
+    pos = np.flatnonzero(labels >= 0)
+    return noise_scatter(sensor.point_covariance(points[pos]), labels[pos], n_labels)
 
 
 def _point_variances(points: Array, labels: IntArray, fits: PlaneFit, sensor: SensorNoise) -> Array:
@@ -895,6 +950,7 @@ def extract_planes(
     sensor: SensorNoise | None = None,
     flatness_probability: float = 0.999,
     weighted: bool = False,
+    adjust: bool = False,
 ) -> list[PlaneFeature]:
     """Planar segments of a point cloud in the sensor frame (sensor at the origin), largest first.
 
@@ -949,7 +1005,8 @@ def extract_planes(
     labels = attach_neighbours(p, neighbours, labels, noise, params, fits)  # step 5
     labels, fits = _merge(p, labels, noise, params)                         # step 6
     labels, fits = _trim(p, labels, noise, params, fits=fits)               # step 7
-    return segment_features(p, labels, noise, params, fits, sensor, flatness_probability, weighted)  # 7-8
+    return segment_features(p, labels, noise, params, fits, sensor, flatness_probability, weighted,  # 7-8
+                            adjust)
 
 
 class PlaneExtractor:
@@ -962,15 +1019,16 @@ class PlaneExtractor:
 
     def __init__(self, params: ExtractionSettings | None = None,
                  sensor: Callable[[SensorNoise | None], SensorNoise | None] | None = None,
-                 flatness_probability: float = 0.999, weighted: bool = False):
+                 flatness_probability: float = 0.999, weighted: bool = False, adjust: bool = False):
         self.params = params or ExtractionSettings()
         self.sensor = sensor
         self.flatness_probability = flatness_probability
         self.weighted = weighted
+        self.adjust = adjust
 
     def extract(self, scan: Scan) -> list[PlaneFeature]:
         """Planar segments of ``scan``, using its organized grid when it has one."""
         declared = getattr(scan, "sensor", None)
         model = declared if self.sensor is None else self.sensor(declared)
         return extract_planes(scan.points, scan.grid_shape, scan.valid, self.params, model,
-                              self.flatness_probability, self.weighted)
+                              self.flatness_probability, self.weighted, self.adjust)

@@ -287,6 +287,51 @@ def _plane_block(e1: Array, e2: Array, inv1: Array, inv2: Array, c: Array, var_c
     return out
 
 
+def noise_scatter(point_covariances: ArrayLike, labels: ArrayLike, n_labels: int) -> Array:
+    """The expected contribution of the point noise to each label's scatter, ``(M, 3, 3)``.
+
+    For independent zero-mean point errors ``δ_i`` of covariance ``Σ_i`` (``point_covariances``,
+    ``(N, 3, 3)``, used where ``labels ≥ 0``) the scatter about the centroid of the noisy points has
+    ``E[S] = S_true + (1 − 1/N) Σ_i Σ_i`` (the centring removes ``Σ_i Σ_i / N``; eq (1) of
+    :func:`adjusted_planes`). This returns ``(1 − 1/N) Σ_i Σ_i`` per label.
+    """
+    lab_all = np.asarray(labels, dtype=np.int64)
+    keep = np.flatnonzero(lab_all >= 0)
+    lab = lab_all[keep]
+    C = np.asarray(point_covariances, dtype=float)[keep]
+    count = np.bincount(lab, minlength=n_labels).astype(float)
+    out = np.empty((n_labels, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            out[:, i, j] = out[:, j, i] = np.bincount(lab, C[:, i, j], minlength=n_labels)
+    return out * (1.0 - 1.0 / np.maximum(count, 1.0))[:, None, None]
+
+
+def adjusted_planes(fit: PlaneFit, noise: ArrayLike) -> PlaneFit:
+    """The planes of ``fit`` with the point noise's share ``noise`` (:func:`noise_scatter`) taken out
+    of the scatter before the eigen-decomposition (adjusted least squares).
+
+    The plain fit's normal is the eigenvector of the smallest eigenvalue of ``S``. Its expectation is
+    ``E[S] = S_true + Σ_noise`` (1) with ``S_true n = 0``; when the point errors do not lie along the
+    normal (a depth camera's error is along the pixel's ray, which grazes an oblique wall),
+    ``Σ_noise`` has cross terms ``e_kᵀ Σ_noise n ≠ 0`` and tilts the smallest eigenvector by about
+    ``−e_kᵀ Σ_noise n / λ_k`` along each tangent ``e_k`` (first-order eigenvector perturbation): a
+    bias of order ``σ²/extent²`` that does not shrink with the number of points, while the
+    covariance of :func:`plane_covariance` does. ``S − Σ_noise`` has ``n`` as its null vector in
+    expectation, so its smallest eigenvector has no such bias. The centroid is unbiased and kept;
+    ``d = −nᵀc``; the eigenvalues (and ``rms``) are those of the adjusted scatter, floored at 0.
+    """
+    S = fit.scatter - np.asarray(noise, dtype=float)
+    S = 0.5 * (S + np.swapaxes(S, 1, 2))
+    w, V = np.linalg.eigh(S)
+    w = np.maximum(w, 0.0)
+    normal = V[:, :, 0]
+    n = np.maximum(fit.n_points, 1)
+    d = -np.einsum("mi,mi->m", normal, fit.centroid)
+    return PlaneFit(normal=normal, d=d, centroid=fit.centroid.copy(), scatter=S, eigenvalues=w,
+                    eigenvectors=V, n_points=fit.n_points.copy(), rms=np.sqrt(w[:, 0] / n))
+
+
 def plane_covariance_heteroscedastic(points: ArrayLike, labels: ArrayLike, fit: PlaneFit, sigma2: ArrayLike,
                                      flatness_probability: float = 0.999) -> tuple[Array, Array]:
     """The covariance of the plain (unweighted) fit ``fit`` of every label when each point has its own
