@@ -7,9 +7,18 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from sigmaslam.features.extract import _come_close, _largest_component, _refit, _segment_graph
-from sigmaslam.features.fit import fit_planes_labelled
-from sigmaslam.features.neighbourhoods import grid_index, grid_neighbours_of
+from features_scenes import courtyard, scan_scene
+from sigmaslam.features.extract import (
+    ExtractionSettings,
+    _come_close,
+    _largest_component,
+    _refit,
+    _segment_graph,
+    range_noise,
+    widen_dense_windows,
+)
+from sigmaslam.features.fit import _weighted_moments, fit_planes_labelled
+from sigmaslam.features.neighbourhoods import GridMoments, grid_index, grid_neighbours_of
 
 
 def _largest_component_plain(edges, members):
@@ -84,3 +93,43 @@ def test_grid_neighbours_of_matches_the_window():
                 want = [index[a, b] if 0 <= a < rows and 0 <= b < cols else -1
                         for a in range(ri - r, ri + r + 1) for b in range(ci - r, ci + r + 1)]
                 assert list(row) == want
+
+
+def test_weighted_moments_match_the_plain_products():
+    """Σ σ² J Jᵀ with J = [a1, a2, 1], as the plain loop over the stacked J computes it, to the bit."""
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        K, M = int(rng.integers(1, 3000)), int(rng.integers(1, 12))
+        lab = rng.integers(0, M, K)
+        s2, a1, a2 = rng.uniform(1e-6, 1e-2, K), rng.normal(0, 5, K), rng.normal(0, 2, K)
+        J = np.stack([a1, a2, np.ones(K)], axis=1)
+        plain = np.empty((M, 3, 3))
+        for i in range(3):
+            for j in range(i, 3):
+                plain[:, i, j] = plain[:, j, i] = np.bincount(lab, s2 * J[:, i] * J[:, j], minlength=M)
+        np.testing.assert_array_equal(_weighted_moments(lab, s2, a1, a2, M), plain)
+
+
+def test_widening_rechecks_only_the_widened_windows():
+    """widen_dense_windows equals the plain version that re-tests every point before each widening."""
+    sc = scan_scene(courtyard(), noise=0.02, seed=1)
+    params = ExtractionSettings()
+    index = grid_index(len(sc.points), sc.grid_shape, sc.valid)
+    moments = GridMoments(sc.points, index)
+    local = moments.planes(params.window)
+    noise = range_noise(sc.points, local, params, params.window**2)
+    plain = moments.planes(params.window)
+    limit = np.tan(np.radians(params.max_normal_error))
+    widened = []
+    for window in (2 * params.window - 1, 4 * params.window - 3):
+        weak = np.flatnonzero(noise.along(plain.normal) > limit * np.sqrt(plain.eigenvalues[:, 1]))
+        widened.append(len(weak))
+        if len(weak) == 0:
+            break
+        wide = moments.planes(window, subset=weak)
+        for name in ("normal", "mean", "rms", "eigenvalues", "count"):
+            getattr(plain, name)[weak] = getattr(wide, name)
+    assert len(widened) == 2 and widened[1] > 0  # dense windows near the sensor, widened twice
+    got = widen_dense_windows(moments, local, noise, params)
+    for name in ("normal", "mean", "rms", "eigenvalues", "count"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(plain, name))

@@ -53,6 +53,7 @@ from .fit import (
     plane_covariance,
     plane_covariance_heteroscedastic,
 )
+from .hull import hull_candidates
 from .neighbourhoods import (
     GridMoments,
     LocalPlanes,
@@ -225,8 +226,11 @@ def widen_dense_windows(
     ``max_normal_error`` the window grows to ``2w − 1``, then ``4w − 3`` grid cells.
     """
     limit = np.tan(np.radians(params.max_normal_error))
-    for window in (2 * params.window - 1, 4 * params.window - 3):
-        weak = np.flatnonzero(noise.along(local.normal) > limit * np.sqrt(local.eigenvalues[:, 1]))
+    weak = np.flatnonzero(noise.along(local.normal) > limit * np.sqrt(local.eigenvalues[:, 1]))
+    for k, window in enumerate((2 * params.window - 1, 4 * params.window - 3)):
+        if k > 0:  # only the windows widened last time can still be weak: the others did not change
+            weak = weak[noise.along(np.take(local.normal, weak, axis=0), weak)
+                        > limit * np.sqrt(local.eigenvalues[weak, 1])]
         if len(weak) == 0:
             break
         wide = moments.planes(window, subset=weak)
@@ -588,19 +592,21 @@ def merge_coplanar_segments(
 
 def _merge(points: Array, labels: IntArray, noise: RangeNoise,
            params: ExtractionSettings) -> tuple[IntArray, PlaneFit | None]:
-    """:func:`merge_coplanar_segments`, and the fits of the returned segments (None when there is
-    nothing to merge)."""
+    """:func:`merge_coplanar_segments`, and the fits of the returned segments (None when there are
+    none)."""
     n_labels = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
-    if n_labels < 2:
+    if n_labels == 0:
         return labels, None
     fits = fit_planes_labelled(points, labels, n_labels)
+    if n_labels < 2:
+        return labels, fits
     cosang = np.abs(fits.normal @ fits.normal.T)
     off = np.abs(fits.centroid @ fits.normal.T + fits.d[None, :])  # off[a, b]: centroid a to plane b
     tol = params.merge_offset
     cand = (cosang >= np.cos(np.radians(params.merge_angle))) & (off <= tol) & (off.T <= tol)
     a_idx, b_idx = np.nonzero(np.triu(cand, 1))
     if len(a_idx) == 0:
-        return labels, None
+        return labels, fits
     order = np.argsort(-cosang[a_idx, b_idx], kind="stable")
     order_all = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[order_all], np.arange(n_labels + 1))
@@ -740,7 +746,9 @@ def plane_hull(points: Array, fit: PlaneFit, m: int) -> tuple[Array, float]:
     e1, e2 = fit.eigenvectors[m, :, 2], fit.eigenvectors[m, :, 1]
     c = fit.centroid[m]
     q = points - c
-    uv = np.stack([q @ e1, q @ e2], axis=1)
+    u, v = q @ e1, q @ e2
+    keep = hull_candidates(u, v)  # the hull of all points, from its possible vertices only
+    uv = np.stack([u[keep], v[keep]], axis=1)
     try:
         hull = ConvexHull(uv)
     except (QhullError, ValueError):

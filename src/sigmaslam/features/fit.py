@@ -287,6 +287,17 @@ def _plane_block(e1: Array, e2: Array, inv1: Array, inv2: Array, c: Array, var_c
     return out
 
 
+def _weighted_moments(lab: NDArray[np.int64], s2: Array, a1: Array, a2: Array, M: int) -> Array:
+    """``(M, 3, 3)`` per-label sums ``Σ σ_i² J_i J_iᵀ`` with ``J_i = [a1_i, a2_i, 1]`` (each product
+    taken as ``(σ² J_k) J_l``; a factor 1 is left out, which changes no bit)."""
+    w1, w2 = s2 * a1, s2 * a2
+    mid = np.empty((M, 3, 3))
+    for (i, j), x in (((0, 0), w1 * a1), ((0, 1), w1 * a2), ((0, 2), w1),
+                      ((1, 1), w2 * a2), ((1, 2), w2), ((2, 2), s2)):
+        mid[:, i, j] = mid[:, j, i] = np.bincount(lab, x, minlength=M)
+    return mid
+
+
 def plane_covariance_heteroscedastic(points: ArrayLike, labels: ArrayLike, fit: PlaneFit, sigma2: ArrayLike,
                                      flatness_probability: float = 0.999) -> tuple[Array, Array]:
     """The covariance of the plain (unweighted) fit ``fit`` of every label when each point has its own
@@ -309,11 +320,7 @@ def plane_covariance_heteroscedastic(points: ArrayLike, labels: ArrayLike, fit: 
     q = p[keep] - fit.centroid[lab]
     V = fit.eigenvectors
     a = np.einsum("ni,nik->nk", q, V[lab])      # coordinates along e0 (residual), e1, e2
-    J = np.stack([a[:, 1], a[:, 2], np.ones(len(keep))], axis=1)
-    mid = np.empty((M, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            mid[:, i, j] = mid[:, j, i] = np.bincount(lab, s2 * J[:, i] * J[:, j], minlength=M)
+    mid = _weighted_moments(lab, s2, a[:, 1].copy(), a[:, 2].copy(), M)
     lam = np.stack([fit.eigenvalues[:, 1], fit.eigenvalues[:, 2], fit.n_points.astype(float)], axis=1)
     inv = np.where(lam > 0, 1.0 / np.where(lam > 0, lam, 1.0), 1e12)
     C3 = inv[:, :, None] * mid * inv[:, None, :]
