@@ -26,7 +26,7 @@ import numpy as np
 from ..datasets.registry import open_dataset
 from ..datasets.worlds import WORLDS, default_scans, generate_world
 from ..errors import ParameterError, SigmaslamError
-from ..eval.metrics import chi2_band
+from ..eval.metrics import chi2_band, nees_in_band
 from ..outputs import atomic_output_dir, json_safe
 from ..pipeline import SlamSettings, run_planar_slam
 from ..pipeline.outputs import write_run_files
@@ -91,22 +91,8 @@ def nees_band(dof: int = NEES_DOF, confidence: float = CONFIDENCE) -> tuple[floa
 
 def nees_numbers(per_scan: Sequence[float | None], band: tuple[float, float],
                  first: int = FIRST_SCAN) -> dict:
-    """Over scans ``first, first + 1, …``: the fraction whose NEES lies in ``band`` (an undefined
-    value, None or NaN, counts as outside), the fractions below it (too cautious) and above it (too
-    confident), the time average of the defined values, how many were undefined, and how many scans
-    were counted."""
-    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
-    finite = np.isfinite(v)
-    inside = finite & (v >= band[0]) & (v <= band[1])
-    below, above = finite & (v < band[0]), finite & (v > band[1])
-
-    def share(mask: np.ndarray) -> float:
-        return float(np.mean(mask)) if v.size else float("nan")
-
-    return {"n_scans": int(v.size), "fraction_inside": share(inside), "fraction_below": share(below),
-            "fraction_above": share(above),
-            "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
-            "undefined": int(np.sum(~finite))}
+    """:func:`~sigmaslam.eval.metrics.nees_in_band` from scan ``first`` (:data:`FIRST_SCAN`) on."""
+    return nees_in_band(per_scan, band, first)
 
 
 def parse_scans(text: str) -> int | None:

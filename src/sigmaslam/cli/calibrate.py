@@ -244,7 +244,7 @@ def _scan_summary(name: str, ev: dict | None) -> str:
     if "nees" in ev:
         n = ev["nees"]
         text += (f"; vehicle NEES time average {n['time_average']:.2f} (χ²₆: 6), inside its 95% band at "
-                 f"{100 * n['fraction_inside']:.1f}% of {n['scans']} scans; position error mean "
+                 f"{100 * n['fraction_inside']:.1f}% of {n['n_scans']} scans; position error mean "
                  f"{ev['position_error']['mean']:.3f} m, max {ev['position_error']['max']:.3f} m")
     if ev.get("diverged"):
         text += "; DIVERGING"

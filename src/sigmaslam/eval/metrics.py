@@ -41,6 +41,7 @@ __all__ = [
     "fraction_inside",
     "heading_error",
     "nees",
+    "nees_in_band",
     "nees_summary",
     "nis",
     "paired_difference",
@@ -329,6 +330,25 @@ def chi2_band(dof: int, n_runs: int = 1, confidence: float = 0.95) -> tuple[floa
     k = dof * n_runs
     lo, hi = stats.chi2.ppf([alpha / 2.0, 1.0 - alpha / 2.0], k)
     return float(lo / n_runs), float(hi / n_runs)
+
+
+def nees_in_band(per_scan: Sequence[float | None], band: tuple[float, float], first: int = 1) -> dict:
+    """One run's NEES sequence against its ``band``, over scans ``first, first + 1, …`` (scan 0 of a
+    planar run is its given first pose): the fractions inside, below (too cautious) and above (too
+    confident) the band, an undefined value (None or NaN) counted as outside; the time average of
+    the defined values; how many were undefined; how many scans were counted."""
+    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
+    finite = np.isfinite(v)
+    inside = finite & (v >= band[0]) & (v <= band[1])
+    below, above = finite & (v < band[0]), finite & (v > band[1])
+
+    def share(mask: np.ndarray) -> float:
+        return float(np.mean(mask)) if v.size else float("nan")
+
+    return {"n_scans": int(v.size), "fraction_inside": share(inside), "fraction_below": share(below),
+            "fraction_above": share(above),
+            "time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
+            "undefined": int(np.sum(~finite))}
 
 
 def fraction_inside(values: ArrayLike, band: tuple[float, float]) -> float:

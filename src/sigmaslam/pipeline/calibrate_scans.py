@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from scipy import optimize
 
 from ..errors import ParameterError
-from ..eval.metrics import chi2_band
+from ..eval.metrics import chi2_band, nees_in_band
 from ..eval.scan_calibration import (
     MIN_STEPS,
     ODOMETRY_NAMES,
@@ -58,7 +58,7 @@ from .scans import ScanPlanes
 Array = NDArray[np.float64]
 
 __all__ = ["ESTIMATES", "NEES_DOF", "ScanCalibration", "calibrate_scans_likelihood",
-           "calibrate_scans_with_truth", "evaluate_scan_noise", "nees_summary_from", "scaled_noise"]
+           "calibrate_scans_with_truth", "evaluate_scan_noise", "scaled_noise"]
 
 #: what the truth method estimates (``--estimate``)
 ESTIMATES = ("both", "odometry", "measurement")
@@ -191,21 +191,6 @@ def calibrate_scans_with_truth(sequence: Sequence[ScanPlanes], truth: Array, noi
     return ScanCalibration("truth", new, estimated, lines, details)
 
 
-def nees_summary_from(per_scan: Sequence[float | None], first: int = FIRST_SCAN,
-                      confidence: float = 0.95) -> dict:
-    """Time average of the vehicle NEES from scan ``first`` on and the share of those scans inside the
-    two-sided ``confidence`` χ²(6) band of one run (:func:`~sigmaslam.eval.metrics.chi2_band`); an
-    undefined value counts as outside."""
-    v = np.array([np.nan if x is None else x for x in per_scan[first:]], dtype=float)
-    lo, hi = chi2_band(NEES_DOF, 1, confidence)
-    finite = np.isfinite(v)
-    inside = finite & (v >= lo) & (v <= hi)
-    return {"time_average": float(np.mean(v[finite])) if finite.any() else float("nan"),
-            "fraction_inside": float(np.mean(inside)) if v.size else float("nan"),
-            "fraction_above": float(np.mean(finite & (v > hi))) if v.size else float("nan"),
-            "band": [lo, hi], "scans": int(v.size)}
-
-
 def evaluate_scan_noise(sequence: Sequence[ScanPlanes], settings: SlamSettings, truth: Array | None = None,
                         split: int | None = None) -> dict:
     """Run the planar filter of ``settings`` on ``sequence`` and summarize (module docstring); with
@@ -219,7 +204,8 @@ def evaluate_scan_noise(sequence: Sequence[ScanPlanes], settings: SlamSettings, 
            "diverged": bool(result.consistency.get("diverged")), "runtime_s": result.wall_seconds}
     if result.metrics:
         m = result.metrics
-        out["nees"] = nees_summary_from(m["nees"]["per_scan"])
+        band = chi2_band(NEES_DOF, 1, 0.95)
+        out["nees"] = {**nees_in_band(m["nees"]["per_scan"], band, FIRST_SCAN), "band": list(band)}
         out["position_error"] = {"mean": m["position_error"]["mean"], "max": m["position_error"]["max"]}
     if split is not None:
         late = np.arange(len(ll)) >= split
