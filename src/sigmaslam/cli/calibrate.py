@@ -273,7 +273,7 @@ def _calibrate_scans(ctx: click.Context, source: Path, out: Path, method: str, r
     from ..pipeline.planar import FILTERS
     from ..pipeline.run import dataset_ground_truth, extract_all
     from .configs import RunConfig
-    from .run import open_scans
+    from .run import open_configured_scans
 
     name = filter_.lower()
     if name not in FILTERS:
@@ -284,12 +284,7 @@ def _calibrate_scans(ctx: click.Context, source: Path, out: Path, method: str, r
     if base.odometry.source != "dataset":
         raise ParameterError(f"odometry.source = {base.odometry.source}: the calibration is of the "
                              "dataset's own odometry (odometry.source = dataset)")
-    scans = open_scans(source, base.data.format, base.data.points_topic, base.data.odom_topic,
-                       base.data.organize, base.data.lidar())
-    if base.data.perturb_odometry_seed is not None:
-        from ..datasets.perturbed import PerturbedOdometry
-
-        scans = PerturbedOdometry(scans, base.data.perturb_odometry_seed)
+    scans = open_configured_scans(source, base.data)
     truth = dataset_ground_truth(scans)
     if method == "auto":
         method = "truth" if truth is not None else "likelihood"

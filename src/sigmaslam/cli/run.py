@@ -53,6 +53,19 @@ def _progress_bar(shown: bool = True):
 ORGANIZING_FORMATS = ("kitti", "points", "rosbag")
 
 
+def open_configured_scans(path: Path, data):
+    """The scan dataset at ``path`` as a run's ``[data]`` section (``data``, a
+    :class:`~sigmaslam.cli.configs.RunDataSettings`) asks for it: its format, ROS topics, range-image
+    options (:func:`open_scans`) and, with ``perturb_odometry_seed``, the odometry made by perturbing
+    its reference poses (:class:`~sigmaslam.datasets.perturbed.PerturbedOdometry`)."""
+    scans = open_scans(path, data.format, data.points_topic, data.odom_topic, data.organize, data.lidar())
+    if data.perturb_odometry_seed is not None:
+        from ..datasets.perturbed import PerturbedOdometry
+
+        scans = PerturbedOdometry(scans, data.perturb_odometry_seed)
+    return scans
+
+
 def open_scans(path: Path, format: str | None = None, points_topic: str | None = None,
                odom_topic: str | None = None, organize: str = "auto",
                lidar: SpinningLidar | None = None):
@@ -205,12 +218,7 @@ def run(ctx: click.Context, dataset: Path | None, filter_name: str, filters: str
     if config.data.perturb_odometry_seed is not None and config.odometry.source != "dataset":
         raise ParameterError("data.perturb_odometry_seed makes the odometry: it cannot be combined with "
                              f"--odometry {config.odometry.source}")
-    scans = open_scans(dataset, config.data.format, config.data.points_topic, config.data.odom_topic,
-                       config.data.organize, config.data.lidar())
-    if config.data.perturb_odometry_seed is not None:
-        from ..datasets.perturbed import PerturbedOdometry
-
-        scans = PerturbedOdometry(scans, config.data.perturb_odometry_seed)
+    scans = open_configured_scans(dataset, config.data)
     settings = config.slam_settings()
     max_scans, workers, figures = config.data.max_scans, config.execution.workers, config.outputs.figures
     extractor = config.extractor()

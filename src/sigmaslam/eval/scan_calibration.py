@@ -48,7 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, stats
 
 from ..errors import ParameterError
-from ..slam.planes import LEVEL_ANGLE_DEG, odometry_increment
+from ..slam.planes import normal_floors, odometry_increment
 from .calibration import MAD_FACTOR, RobustScale, robust_scale
 
 Array = NDArray[np.float64]
@@ -209,9 +209,9 @@ class PlaneResiduals:
 
 def floor_matrix(z: Array, noise) -> Array:
     """``F = diag(σ_n², σ_n², σ_n², σ_d²)`` of each plane ``z`` ``(M, 4)``, σ_n the level or the other
-    normal floor of ``noise`` as :func:`~sigmaslam.slam.planes.plane_measurements` chooses it."""
-    level = np.abs(z[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG))
-    sn = np.where(level, noise.level_normal_floor, noise.normal_floor)
+    normal floor of ``noise`` as :func:`~sigmaslam.slam.planes.plane_measurements` chooses it
+    (:func:`~sigmaslam.slam.planes.normal_floors`)."""
+    sn = normal_floors(z, noise)
     diag = np.stack([sn, sn, sn, np.full(len(z), noise.distance_floor)], axis=1) ** 2
     return np.einsum("ki,ij->kij", diag, np.eye(4))
 

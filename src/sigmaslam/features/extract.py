@@ -867,7 +867,7 @@ def segment_features(
         else:
             fit_labels, planes = labels, fits
             if adjust:
-                planes = _adjusted(points, labels, n_labels, sensor)
+                planes = _adjusted(points, labels, n_labels, sensor, fits)
                 fit_labels = _uncensored_labels(points, labels, planes, sensor)
                 if fit_labels is not labels:
                     planes = _adjusted(points, fit_labels, n_labels, sensor)
@@ -896,10 +896,12 @@ def segment_features(
 MIN_POINT_SIGMA = 1e-4
 
 
-def _adjusted(points: Array, labels: IntArray, n_labels: int, sensor: SensorNoise) -> PlaneFit:
+def _adjusted(points: Array, labels: IntArray, n_labels: int, sensor: SensorNoise,
+              fits: PlaneFit | None = None) -> PlaneFit:
     """The planes of the segments ``labels`` fitted on the scatter less the sensor noise's share
-    (:func:`~sigmaslam.features.fit.adjusted_planes`), oriented toward the sensor."""
-    fits = fit_planes_labelled(points, labels, n_labels)
+    (:func:`~sigmaslam.features.fit.adjusted_planes`), oriented toward the sensor; ``fits``: their
+    plain fits when already known (only their centroid and scatter are used)."""
+    fits = fit_planes_labelled(points, labels, n_labels) if fits is None else fits
     return orient_toward_origin(adjusted_planes(fits, _noise_scatter(points, labels, n_labels, sensor)))
 
 

@@ -34,7 +34,7 @@ from ..features.scoring import planes_in_sensor_frame
 from ..slam.manifolds import OrientedPlane
 from ..slam.plane_map import convex_polygon, plane_coordinates, polygon_distance
 from ..slam.plane_merging import merged_into
-from ..slam.planes import LEVEL_ANGLE_DEG
+from ..slam.planes import level_planes
 
 Array = NDArray[np.float64]
 
@@ -293,7 +293,7 @@ def plane_residuals(scans: Sequence[tuple[int, Sequence]], truth: ArrayLike, wor
         fit.append(M.chart_noise(np.array([planes[i].covariance for i in keep], dtype=float), zt, basis=B))
         floor.append(M.chart_noise(floor_matrix(zk, noise), zt, basis=B))
         scan_of.append(np.full(len(keep), index))
-        level.append(np.abs(zk[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG)))
+        level.append(level_planes(zk))
     if not res:
         return PlaneResiduals(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3)),
                               np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), measured)

@@ -481,6 +481,18 @@ def plane_measurement_noise(
 LEVEL_ANGLE_DEG = 30.0
 
 
+def level_planes(z: ArrayLike) -> NDArray[np.bool_]:
+    """Which planes ``z = [n_L, d_L]`` ``(M, 4)`` are within :data:`LEVEL_ANGLE_DEG` of level in the
+    sensor frame (``|n_z| > cos 30°``: ground, ceilings), the planes the level normal floor is for."""
+    return np.abs(np.asarray(z, dtype=float)[..., 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG))
+
+
+def normal_floors(z: ArrayLike, noise) -> Array:
+    """The floor on the normal's σ of each plane ``z``: ``noise.level_normal_floor`` for the
+    :func:`level_planes`, ``noise.normal_floor`` for the others."""
+    return np.where(level_planes(z), noise.level_normal_floor, noise.normal_floor)
+
+
 def plane_measurements(planes: Sequence, noise) -> tuple[Array, Array]:
     """``z = [n_L, d_L]`` of each measured plane (eq 31) and its noise ``R``
     (:func:`plane_measurement_noise`).
@@ -492,8 +504,7 @@ def plane_measurements(planes: Sequence, noise) -> tuple[Array, Array]:
     if not len(planes):
         return np.zeros((0, 4)), np.zeros((0, 4, 4))
     z = np.array([p.vector for p in planes])
-    level = np.abs(z[:, 2]) > np.cos(np.deg2rad(LEVEL_ANGLE_DEG))
-    floors = np.where(level, noise.level_normal_floor, noise.normal_floor)
+    floors = normal_floors(z, noise)
     R = np.array([plane_measurement_noise(p.covariance, noise.measurement_inflation, f, noise.distance_floor)
                   for p, f in zip(planes, floors)])
     return z, R
