@@ -144,3 +144,94 @@ def test_a_scan_whose_matched_landmark_was_merged_reports_its_constraints():
     outcome = StepOutcome(matched, vehicle_prior=prior, map_events=[merge])
     c = slam.constraints(outcome, scan=3)  # landmark 1 is gone: its constraint is landmark 0's (a floor)
     assert c.scan == 3 and c.n_used == 1 and c.translation_rank == 1
+
+
+
+#: √χ²₁(0.99), the coplanar test's limit per hull corner
+COPLANAR_LIMIT = 2.5758293035489004
+
+
+def tilted_pair(k: float, x0: float, sigma: float = 1e-3, manifold: bool = False):
+    """Landmark 0: the plane z = 0; landmark 1: the same plane turned by θ = k √2 σ about the y axis,
+    so that with independent covariances σ² I (4-D; on S² × R σ² I₃ in the tangent) the χ²₃ value of
+    the pair is d² = sin²θ / 2σ² ≈ k². Hulls: 1 m squares on z = 0 at x ∈ [x0, x0 + 1] (landmark 0)
+    and [x0 + 4, x0 + 5] (landmark 1), 3 m apart."""
+    theta = k * np.sqrt(2.0) * sigma
+    size = 3 if manifold else 4
+    s = SlamState.initial(np.zeros(6), 1e-6 * np.eye(6))
+    planes = (np.array([0.0, 0.0, 1.0, 0.0]), np.array([np.sin(theta), 0.0, np.cos(theta), 0.0]))
+    for lid, m in enumerate(planes):
+        s.append(lid, m, sigma**2 * np.eye(size), np.zeros((s.tangent_dim, size)))
+    pm = PlaneMap()
+    for lid, a in ((0, x0), (1, x0 + 4.0)):
+        h = np.array([[a, 0, 0], [a + 1, 0, 0], [a + 1, 1, 0], [a, 1, 0]], float)
+        pm.extents[lid] = LandmarkExtent(h.mean(axis=0), np.eye(3) * 0.1, h, 100, 0, 0)
+    return s, pm
+
+
+def corner_ratios(s: SlamState, pm: PlaneMap, manifold: bool) -> np.ndarray:
+    """|δ(p)| / σ(p) at the hull corners, written out: δ = h_p·(m_1 − m_0), σ² = Σ h_p T C Tᵀ h_pᵀ."""
+    from sigmaslam.slam.manifolds import OrientedPlane
+
+    V = np.vstack([pm.extents[0].hull, pm.extents[1].hull])
+    H = np.c_[V, np.ones(len(V))]
+    delta = H @ (s.landmark(1) - s.landmark(0))
+    var = np.zeros(len(V))
+    for lid in (0, 1):
+        T = OrientedPlane().embedding(s.landmark(lid)) if manifold else np.eye(4)
+        var += np.einsum("vi,ij,vj->v", H, T @ s.landmark_cov(lid) @ T.T, H)
+    return np.abs(delta) / np.sqrt(var)
+
+
+@pytest.mark.parametrize("manifold", [False, True])
+def test_coplanar_test_merges_pieces_apart_but_not_planes_that_part_over_their_extents(manifold):
+    """Every pair passes the χ²₃ test (d² ≈ k² < χ²₃(0.999) = 16.27). Far from the pivot the corner
+    ratio tends to k, so with k = 2.2 one plane explains both pieces, 3 m apart, which the touching
+    test refuses; with k = 3.3 at 10-15 m from the pivot the planes have parted beyond 2.58 σ. The
+    decisions match the corner ratios written out (4-D planes, and S² × R through the embedding)."""
+    from sigmaslam.slam.manifolds import OrientedPlane
+
+    policy = PlaneMerging(probability=0.999, coplanar_probability=0.99)
+    if manifold:
+        policy.engine = SimpleNamespace(on_manifold=True, landmark_manifold=OrientedPlane())
+    outcomes = set()
+    for k in (1.0, 2.2, 2.8, 3.3):
+        for x0 in (-0.5, 0.0, 2.0, 10.0):
+            s, pm = tilted_pair(k, x0, manifold=manifold)
+            if not manifold:
+                # r = [Bᵀ(n_1 − n_0), 0] = [sin θ, 0, 0]: d² = sin²θ / 2σ² = k² (sin θ / θ)²
+                theta = k * np.sqrt(2.0) * 1e-3
+                d2 = (k * np.sin(theta) / theta) ** 2
+                assert policy.mahalanobis2(s, 0, 1) == pytest.approx(d2, rel=1e-9)
+            expected = bool(np.all(corner_ratios(s, pm, manifold) <= COPLANAR_LIMIT))
+            assert policy.coplanar(s, pm, 0, 1) is expected
+            assert ([(a, b) for a, b, _ in policy.duplicates(s, [1], pm)] == [(0, 1)]) is expected
+            outcomes.add(expected)
+    assert outcomes == {True, False}
+    s, pm = tilted_pair(2.2, 0.0, manifold=manifold)
+    assert policy.coplanar(s, pm, 0, 1)
+    touching = PlaneMerging(probability=0.999, extent_margin=1.0, engine=policy.engine)
+    assert touching.duplicates(s, [1], pm) == []
+    s, pm = tilted_pair(3.3, 10.0, manifold=manifold)
+    assert not policy.coplanar(s, pm, 0, 1)
+    assert np.max(corner_ratios(s, pm, manifold)) > 3.2
+
+
+def test_landmarks_seen_in_fewer_scans_than_min_observations_are_not_merged():
+    """A landmark observed in one scan only is no merge candidate until it is observed again."""
+    s, pm = tilted_pair(1.0, 0.0)
+    policy = PlaneMerging(probability=0.999, coplanar_probability=0.99, min_observations=2)
+    assert policy.duplicates(s, [1], pm) == []          # both seen once (LandmarkExtent's default)
+    pm.extents[0].n_observations = 5
+    assert policy.duplicates(s, [1], pm) == []          # landmark 1 still seen once
+    pm.extents[1].n_observations = 2
+    assert [(a, b) for a, b, _ in policy.duplicates(s, [1], pm)] == [(0, 1)]
+    assert [(a, b) for a, b, _ in policy.duplicates(s, [1])] == [(0, 1)]   # no extents: not applied
+
+
+def test_min_observations_below_one_is_a_configuration_error():
+    from sigmaslam.cli.configs import RunMapSettings
+    from sigmaslam.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="merge_min_observations must be at least 1, got 0"):
+        RunMapSettings(merge_min_observations=0)

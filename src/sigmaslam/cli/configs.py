@@ -156,11 +156,20 @@ class RunMapSettings:
     merge_extents: bool = _SLAM.merge_extents
     """Merge only landmarks whose extents touch within ``association.extent_margin`` (as a match
     needs); false: the χ² test alone."""
+    merge_coplanar: bool = _SLAM.merge_coplanar
+    """Instead of touching extents, merge only landmarks one plane explains over the union of their
+    extents, however far apart (every hull vertex within 2.58 σ of the two planes' difference)."""
+    merge_min_observations: int = _SLAM.merge_min_observations
+    """Merge only landmarks each observed in at least this many scans (a landmark seen once may be
+    a curved surface fitted once)."""
 
     def __post_init__(self) -> None:
         v = self.merge_probability
         if v is not None and not 0.0 < v < 1.0:
             raise ParameterError(f"merge_probability must be in (0, 1), got {v}")
+        m = self.merge_min_observations
+        if m < 1:
+            raise ParameterError(f"merge_min_observations must be at least 1, got {m}")
 
 
 @dataclass
@@ -261,6 +270,8 @@ class RunConfig:
                             min_points=self.association.min_points,
                             merge_probability=self.map.merge_probability,
                             merge_extents=self.map.merge_extents,
+                            merge_coplanar=self.map.merge_coplanar,
+                            merge_min_observations=self.map.merge_min_observations,
                             noise=dataclasses.replace(self.noise), association=self.association.gates())
 
     def extractor(self) -> Callable:

@@ -34,7 +34,7 @@ from ..slam.engine import MODES, SlamEngine
 from ..slam.observations import Control, Measurements
 from ..slam.plane_association import AssociationSettings, PlaneGating
 from ..slam.plane_map import PlaneMap
-from ..slam.plane_merging import PlaneLandmarkMap, PlaneMerging
+from ..slam.plane_merging import COPLANAR_PROBABILITY, PlaneLandmarkMap, PlaneMerging
 from ..slam.planes import initial_vehicle_mean, make_plane_models, plane_measurements, vehicle_rpy_state
 from ..slam.state import SlamState
 from ..slam.step import SlamStep, SlipRecovery, StepOutcome, time_stages
@@ -137,6 +137,11 @@ class SlamSettings:
             (:class:`~sigmaslam.slam.plane_merging.PlaneMerging`); None: never merge.
         merge_extents: merge only landmarks whose extents touch within the association's
             ``extent_margin`` (as a match needs); False: the χ² test alone.
+        merge_coplanar: instead of touching extents, merge only landmarks one plane explains over
+            the union of their extents (:meth:`~sigmaslam.slam.plane_merging.PlaneMerging.coplanar`,
+            at :data:`~sigmaslam.slam.plane_merging.COPLANAR_PROBABILITY` per hull vertex), however
+            far apart: two pieces of one wall, not two facets of a bent ground.
+        merge_min_observations: merge only landmarks each observed in at least this many scans.
         min_points: measured planes with fewer points are ignored.
     """
 
@@ -150,8 +155,10 @@ class SlamSettings:
     sequential: bool = False
     sensor_range: float | None = None
     min_points: int = 0
-    merge_probability: float | None = None
+    merge_probability: float | None = 0.999
     merge_extents: bool = True
+    merge_coplanar: bool = True
+    merge_min_observations: int = 2
     noise: NoiseSettings = field(default_factory=NoiseSettings)
     association: AssociationSettings = field(default_factory=AssociationSettings)
 
@@ -231,7 +238,9 @@ class PlanarSlam:
         recovery = SlipRecovery(noise.slip_inflation, noise.slip_min_planes, noise.slip_partial)
         merging = None if settings.merge_probability is None else PlaneMerging(
             settings.merge_probability,
-            extent_margin=settings.association.extent_margin if settings.merge_extents else None)
+            extent_margin=settings.association.extent_margin if settings.merge_extents else None,
+            coplanar_probability=COPLANAR_PROBABILITY if settings.merge_coplanar else None,
+            min_observations=settings.merge_min_observations)
         landmark_map = PlaneLandmarkMap(self.map, engine, merging)
         gates = settings.association
         guard = None if gates.weak_information is None else DoNoHarm(observation, gates.weak_information,

@@ -14,6 +14,17 @@ of the two landmark blocks (their cross-covariance included): the pair is the sa
 on ``a``'s plane, come within ``extent_margin`` metres of each other (the association's extent test,
 so two pieces of one infinite plane far apart, or two nearly coplanar facets of a bent ground that
 only meet at a seam far from where either was seen, stay apart as the association keeps them).
+With ``coplanar_probability`` set, the extent test is instead whether one plane explains both over
+the union of their extents, touching or not: at every vertex ``p`` of either hull the difference of
+the two planes' signed distances,
+
+    δ(p) = (n_b·p + d_b) − (n_a·p + d_a),     σ²(p) = J_p P_ab J_pᵀ   (J_p = ∂δ(p)/∂(m_a, m_b)),
+
+must lie within ``√χ²₁(coplanar_probability)`` standard deviations: the planes must agree at the
+corners of the region both were seen over, where two planes that differ part most. Two pieces of
+one wall far apart pass it; two facets of a bent ground, or the sides of two cars parked in a row,
+whose planes the χ²₃ test cannot tell apart with the landmarks' wide covariances, fail it where
+their planes part (docs/benchmarks.md, "merging over the union of the extents").
 Merging conditions the whole state on ``r = 0`` — a measurement update of the
 pseudo-measurement ``z = 0`` of ``r`` with a noise of ``equality_sigma²`` (the equality is enforced
 to that standard deviation; it keeps the innovation covariance positive definite when the two
@@ -40,7 +51,11 @@ from .state import SlamState
 
 Array = NDArray[np.float64]
 
-__all__ = ["PlaneLandmarkMap", "PlaneMerging", "merge_planes", "merged_into", "plane_difference_jacobian"]
+__all__ = ["COPLANAR_PROBABILITY", "PlaneLandmarkMap", "PlaneMerging", "merge_planes", "merged_into",
+           "plane_difference_jacobian"]
+
+#: the χ²₁ probability of :meth:`PlaneMerging.coplanar` at each hull vertex (√χ²₁(0.99) = 2.58 σ)
+COPLANAR_PROBABILITY = 0.99
 
 
 def plane_difference_jacobian(n_keep: Array) -> Array:
@@ -102,6 +117,12 @@ class PlaneMerging:
         equality_sigma: the standard deviation to which the merge enforces the equality.
         extent_margin: metres; with extents given, only landmarks whose hulls come this close on
             the kept plane are merged; None: the χ² test alone.
+        coplanar_probability: with extents given, merge only landmarks one plane explains over the
+            union of their hulls, at this χ²₁ probability per hull vertex (:meth:`coplanar`); it
+            replaces the touching test of ``extent_margin``. None: not used.
+        min_observations: with extents given, only landmarks each observed in at least this many
+            scans are merged. A landmark seen once may be a curved surface fitted once (a car's
+            cabin, a bush), whose wide covariance lets its plane agree with anything nearby.
     """
 
     probability: float = 0.999
@@ -109,6 +130,8 @@ class PlaneMerging:
     max_distance: float = 1.0
     equality_sigma: float = 1e-6
     extent_margin: float | None = None
+    coplanar_probability: float | None = None
+    min_observations: int = 1
     #: the engine whose formulation the test uses (set by :class:`PlaneLandmarkMap`; None: 4-D planes)
     engine: SlamEngine | None = None
 
@@ -122,6 +145,33 @@ class PlaneMerging:
         P = convex_polygon(plane_coordinates(a, plane))
         Q = convex_polygon(plane_coordinates(b, plane))
         return polygon_distance(P, Q) <= self.extent_margin
+
+    def coplanar(self, state: SlamState, extents: PlaneMap, keep: int, drop: int) -> bool:
+        """Whether one plane explains ``keep`` and ``drop`` over the union of their hulls: at every hull
+        vertex ``p`` of both, ``|δ(p)| ≤ √χ²₁(coplanar_probability) σ(p)`` (module docstring), with
+        the joint covariance of the two landmark blocks."""
+        a, b = extents.extents[keep].hull, extents.extents[drop].hull
+        V = np.vstack([np.reshape(a, (-1, 3)), np.reshape(b, (-1, 3))])
+        if not len(V):
+            return True
+        idx = state.indices([keep, drop], with_vehicle=False)
+        delta, J = self._vertex_differences(state, keep, drop, V)
+        s2 = np.einsum("vi,ij,vj->v", J, state.P[np.ix_(idx, idx)], J)
+        limit = float(chi2.ppf(self.coplanar_probability, 1))
+        return bool(np.all(delta**2 <= limit * s2))
+
+    def _vertex_differences(self, state: SlamState, keep: int, drop: int, V: Array) -> tuple[Array, Array]:
+        """``δ(p)`` at the points ``V`` ``(M, 3)`` and its Jacobian ``(M, 2k)`` with respect to the two
+        landmark blocks: ``δ(p) = h_p · ([n_b, d_b] − [n_a, d_a])`` with ``h_p = [p, 1]``, so
+        ``J_p = [−h_p, h_p]`` on 4-D planes and ``[−h_p T_a, h_p T_b]`` on S² × R (``T`` the
+        embedding ``∂(m ⊞ δ)/∂δ`` at δ = 0)."""
+        ma, mb = np.array(state.landmark(keep)), np.array(state.landmark(drop))
+        H = np.c_[V, np.ones(len(V))]
+        delta = H @ (mb[:4] - ma[:4])
+        if self.engine is None or not self.engine.on_manifold:
+            return delta, np.c_[-H, H]
+        M = self.engine.landmark_manifold
+        return delta, np.c_[-H @ M.embedding(ma), H @ M.embedding(mb)]
 
     def duplicates(self, state: SlamState, touched: list[int],
                    extents: PlaneMap | None = None) -> list[tuple[int, int, float]]:
@@ -145,7 +195,7 @@ class PlaneMerging:
             for i in np.nonzero(close)[0]:
                 keep, drop = (ids[i], t) if ids[i] < t else (t, ids[i])
                 d2 = self.mahalanobis2(state, keep, drop)
-                touch = extents is None or self.touching(extents, keep, drop, state.landmark(keep))
+                touch = extents is None or self.extents_agree(state, extents, keep, drop)
                 if d2 < gate and touch:
                     found.append((d2, keep, drop))
         pairs, used = [], set()
@@ -155,6 +205,19 @@ class PlaneMerging:
             used.update((keep, drop))
             pairs.append((keep, drop, d2))
         return pairs
+
+    def extents_agree(self, state: SlamState, extents: PlaneMap, keep: int, drop: int) -> bool:
+        """The extent part of the test: both observed in ``min_observations`` scans, and
+        :meth:`coplanar` with ``coplanar_probability``, else :meth:`touching` (true where an extent
+        is unknown)."""
+        if keep not in extents or drop not in extents:
+            return True
+        seen = min(extents.extents[keep].n_observations, extents.extents[drop].n_observations)
+        if seen < self.min_observations:
+            return False
+        if self.coplanar_probability is not None:
+            return self.coplanar(state, extents, keep, drop)
+        return self.touching(extents, keep, drop, state.landmark(keep))
 
     def mahalanobis2(self, state: SlamState, keep: int, drop: int) -> float:
         """``d² = rᵀ (J P_ab Jᵀ)⁻¹ r`` of the two landmarks' difference (on S² × R the chart difference
