@@ -216,15 +216,20 @@ def test_realdata_table_checks_each_line_of_the_acceptance():
     def run(ate, inside, diverged=False):
         return {"ate": ate, "nees": 3.0, "nis_inside": inside, "diverged": diverged, "seconds": 1.0}
 
+    def smoother(ate):
+        return {"ate": ate, "seconds": 1.0, "iterations": 3}
+
     rows = [{"robot": 1, "n_steps": 10, "rspkf": run(0.40, 0.93), "ekf": run(0.5, 0.9),
-             "rspkf_jcbb": run(0.45, 0.93), "smoother": {"ate": 0.42, "seconds": 1.0, "iterations": 3}},
+             "rspkf_jcbb": run(0.45, 0.93), "smoother": smoother(0.42), "smoother_a_priori": smoother(0.38)},
             {"robot": 3, "n_steps": 10, "rspkf": run(0.50, 0.85, True), "ekf": run(0.5, 0.9),
-             "rspkf_jcbb": run(0.60, 0.9), "smoother": {"ate": 0.40, "seconds": 1.0, "iterations": 3}}]
+             "rspkf_jcbb": run(0.60, 0.9), "smoother": smoother(0.40), "smoother_a_priori": smoother(0.60)}]
     from sigmaslam.pipeline.slam2d import Slam2DSettings
 
     noise = Slam2DSettings(control_noise=(0.01, 0.02), observation_noise=(0.1, 0.01))
     text = realdata.markdown(rows, noise, "t")
     verdicts = [line for line in text.splitlines() if line.startswith(("| 1 |", "| 3 |"))][-2:]
-    assert verdicts[0] == "| 1 | yes | yes | yes | yes |"  # 0.40 ≤ 0.42, 0.45 ≤ 1.15·0.40, 93 %, silent
-    assert verdicts[1] == "| 3 | **no** | **no** | **no** | **no** |"  # 1.25, 1.2, 85 %, fired
-    assert "| 1 | 10 | 0.400 | 0.420 | 0.95 |" in text
+    # 0.40 ≤ 0.42, 0.40 > 0.38, 0.45 ≤ 1.15·0.40, 93 %, silent
+    assert verdicts[0] == "| 1 | yes | **no** | yes | yes | yes |"
+    # 1.25, 0.83, 1.2, 85 %, fired
+    assert verdicts[1] == "| 3 | **no** | yes | **no** | **no** | **no** |"
+    assert "| 1 | 10 | 0.400 | 0.420 | 0.95 | 0.380 | 1.05 |" in text

@@ -11,19 +11,22 @@ The acceptance of the real-data issue, measured in one command:
    ATE (position RMSE at every truth time, no alignment), NEES time average (3 dof), the fraction
    of updated time stamps whose NIS is inside its 95 % χ² bound, and whether the NIS divergence
    check (:func:`~sigmaslam.eval.consistency.nis_consistency`) fired.
-3. **The robust batch smoother of the same log** with the same (a-priori, calibrated) noise: the
-   problem of :func:`~sigmaslam.reference.log2d.log_problem` (the filter's own motion steps and
-   observations, the log's ids), range-bearing factors with GTSAM's Huber M-estimator, k = 1.345 σ
+3. **The robust batch smoother of the same log**: the problem of
+   :func:`~sigmaslam.reference.log2d.log_problem` (the filter's own motion steps and observations,
+   the log's ids), range-bearing factors with GTSAM's Huber M-estimator, k = 1.345 σ
    (:class:`~sigmaslam.reference.smoother.RobustKernel`), Levenberg-Marquardt from the RSPKF's
-   estimate. Its ATE at the same truth times.
+   estimate; its ATE at the same truth times. Twice: with the filter's own (calibrated) noise, and
+   with the *a-priori* noise, :data:`A_PRIORI_NOISE`, the hand-set values the logs were run with
+   before any calibration (the issue's line reads "noise calibrated on robot 2 … each ATE ≤ a
+   robust batch smoother of the same log with the a-priori noise"; the table checks both readings).
 
 With :data:`ODOMETRY_BIAS` the filters also estimate a turn-rate bias b_ω in the vehicle state
 (:class:`~sigmaslam.slam.models2d.BiasedUnicycle`; prior and random walk calibrated on robot 2 by
 :func:`~sigmaslam.eval.calibration.turn_rate_bias`); the smoother keeps the unbiased motion model
 of the a-priori noise. ``bench/realdata/bias_ab.py`` runs one robot with and without it.
 
-Lines checked (the issue's): RSPKF ATE ≤ smoother ATE; JCBB ATE ≤ 1.15 × known-id ATE; NIS inside
-≥ 90 %; the divergence check silent.
+Lines checked (the issue's): RSPKF ATE ≤ smoother ATE (each reading); JCBB ATE ≤ 1.15 × known-id
+ATE; NIS inside ≥ 90 %; the divergence check silent.
 
 The data folder is ``$SIGMASLAM_SHARED/data/utias-mrclam-ds7`` when that variable is set, else
 ``../shared/data/utias-mrclam-ds7`` beside the repository; without it the benchmark returns one
@@ -64,6 +67,9 @@ JCBB_FACTOR = 1.15
 NIS_INSIDE_GOAL = 0.90
 #: the smoother's M-estimator (the standard Huber constant)
 SMOOTHER_KERNEL = RobustKernel("huber", 1.345)
+#: the a-priori noise of the MRCLAM logs: the hand-set values per integration step they were run
+#: with before calibration (control σ 0.1 m/s, 0.5 rad/s; range σ 0.2 m, bearing σ 0.03 rad)
+A_PRIORI_NOISE = {"control_noise": [0.1, 0.5], "observation_noise": [0.2, 0.03], "control_unit": "step"}
 #: the filter settings besides the noise (known ids / JCBB and the filter are set per run)
 BASE = Slam2DSettings(filter="rspkf", robust_loss="huber", control_unit="density", seed=0)
 
@@ -115,10 +121,13 @@ def _filter_row(log: Log2D, result: Slam2DResult) -> dict:
             "seconds": result.runtime}
 
 
-def smoother_ate(log: Log2D, result: Slam2DResult, kernel: RobustKernel | None = SMOOTHER_KERNEL) -> dict:
-    """The (robust) batch smoother of ``log`` with ``result``'s noise and known ids, from its estimate."""
+def smoother_ate(log: Log2D, result: Slam2DResult, kernel: RobustKernel | None = SMOOTHER_KERNEL,
+                 noise: dict | None = None) -> dict:
+    """The (robust) batch smoother of ``log`` with ``result``'s noise (``noise``: these settings
+    instead, e.g. :data:`A_PRIORI_NOISE`) and known ids, from ``result``'s estimate."""
     landmarks = dict(zip(result.landmark_ids, result.landmarks))
-    problem = log_problem(log, result.settings, result.times, result.poses, landmarks, "filter")
+    settings = {**result.settings, **(noise or {})}
+    problem = log_problem(log, settings, result.times, result.poses, landmarks, "filter")
     batch = solve_2d(problem, "batch", robust=kernel)
     idx = np.searchsorted(result.times, log.truth_t) + 1  # pose index of each truth time
     err = pose2_errors(batch.poses[idx], log.truth_pose)
@@ -129,7 +138,8 @@ def smoother_ate(log: Log2D, result: Slam2DResult, kernel: RobustKernel | None =
 def run_robot(folder: Path, robot: int, settings: Slam2DSettings, seconds: float | None = None,
               smoother: bool = True, ekf: bool = True) -> dict:
     """All runs of one robot: RSPKF / EKF (unless ``ekf`` is false: ``None``) with known ids, RSPKF
-    with JCBB, the robust smoother; with a turn-rate bias state, its final estimate and σ."""
+    with JCBB, the robust smoother with the run's and with the a-priori noise; with a turn-rate bias
+    state, its final estimate and σ."""
     log = _prefix(read_mrclam(folder, robot), seconds)
     row: dict = {"robot": robot, "n_steps": None}
     rs = run_slam2d(log, replace(settings, filter="rspkf", association="known"))
@@ -142,6 +152,7 @@ def run_robot(folder: Path, robot: int, settings: Slam2DSettings, seconds: float
     jcbb = run_slam2d(log, replace(settings, filter="rspkf", association="jcbb"))
     row["rspkf_jcbb"] = _filter_row(log, jcbb)
     row["smoother"] = smoother_ate(log, rs) if smoother else None
+    row["smoother_a_priori"] = smoother_ate(log, rs, noise=A_PRIORI_NOISE) if smoother else None
     return row
 
 
@@ -151,23 +162,27 @@ def _verdict(ok: bool) -> str:
 
 def markdown(rows: list[dict], settings: Slam2DSettings, title: str) -> str:
     """The table and the check of each line of the acceptance."""
-    head = ["robot", "steps", "RSPKF ATE [m]", "smoother ATE [m]", "ratio RSPKF / smoother", "EKF ATE [m]",
+    head = ["robot", "steps", "RSPKF ATE [m]", "smoother ATE [m]", "ratio RSPKF / smoother",
+            "smoother ATE, a-priori noise [m]", "ratio", "EKF ATE [m]",
             "RSPKF-JCBB ATE [m]", "JCBB / known", "NIS inside (RSPKF / EKF / JCBB)", "NEES (RSPKF / EKF)",
             "divergence fired (RSPKF / EKF / JCBB)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     checks = []
     for r in rows:
         rs, ek, jc, sm = r["rspkf"], r["ekf"], r["rspkf_jcbb"], r["smoother"]
+        sa = r.get("smoother_a_priori")
         ratio = rs["ate"] / sm["ate"] if sm else float("nan")
+        ratio_a = rs["ate"] / sa["ate"] if sa else float("nan")
         jk = jc["ate"] / rs["ate"]
         pct = "/".join("–" if x["nis_inside"] is None else f"{100 * x['nis_inside']:.0f}%"
                        for x in (rs, ek, jc))
         fired = "/".join("yes" if x["diverged"] else "no" for x in (rs, ek, jc))
         lines.append("| " + " | ".join([
             str(r["robot"]), str(r["n_steps"]), f"{rs['ate']:.3f}", "–" if not sm else f"{sm['ate']:.3f}",
-            f"{ratio:.2f}", f"{ek['ate']:.3f}", f"{jc['ate']:.3f}", f"{jk:.2f}", pct,
+            f"{ratio:.2f}", "–" if not sa else f"{sa['ate']:.3f}", f"{ratio_a:.2f}", f"{ek['ate']:.3f}",
+            f"{jc['ate']:.3f}", f"{jk:.2f}", pct,
             f"{rs['nees']:.1f} / {ek['nees']:.1f}", fired]) + " |")
-        checks.append((r["robot"], ratio <= 1.0, jk <= JCBB_FACTOR,
+        checks.append((r["robot"], ratio <= 1.0, ratio_a <= 1.0, jk <= JCBB_FACTOR,
                        rs["nis_inside"] is not None and rs["nis_inside"] >= NIS_INSIDE_GOAL,
                        not (rs["diverged"] or jc["diverged"])))
     noise = (f"noise calibrated on robot {CALIBRATION_ROBOT}: control σ = "
@@ -175,10 +190,12 @@ def markdown(rows: list[dict], settings: Slam2DSettings, title: str) -> str:
              + f" ({settings.control_unit}), observation σ = "
              + ", ".join(f"{v:.4g}" for v in settings.observation_noise)
              + f"; filter update {settings.robust_loss or 'gaussian'}; smoother {SMOOTHER_KERNEL.kind} "
-             f"k = {SMOOTHER_KERNEL.threshold} σ")
+             f"k = {SMOOTHER_KERNEL.threshold} σ; a-priori noise (per step): control σ = "
+             + ", ".join(f"{v:.4g}" for v in A_PRIORI_NOISE["control_noise"]) + ", observation σ = "
+             + ", ".join(f"{v:.4g}" for v in A_PRIORI_NOISE["observation_noise"]))
     text = f"{title}\n\n{noise}\n\n" + "\n".join(lines) + "\n\n"
-    text += ("| robot | RSPKF ATE ≤ smoother | JCBB ≤ 1.15 × known | NIS inside ≥ 90 % "
-             "| divergence silent |\n|---|---|---|---|---|\n")
+    text += ("| robot | RSPKF ATE ≤ smoother (its noise) | RSPKF ATE ≤ smoother (a-priori noise) "
+             "| JCBB ≤ 1.15 × known | NIS inside ≥ 90 % | divergence silent |\n|---|---|---|---|---|---|\n")
     for robot, *ok in checks:
         text += f"| {robot} | " + " | ".join(_verdict(o) for o in ok) + " |\n"
     return text
@@ -208,6 +225,6 @@ def run(quick: bool = False) -> str:
     if not smoother:
         text += "\n(GTSAM is not installed: no smoother column; pip install 'sigmaslam[gtsam]')\n"
     cpu = sum(r[k]["seconds"] for r in rows for k in ("rspkf", "ekf", "rspkf_jcbb"))
-    cpu += sum(r["smoother"]["seconds"] for r in rows if r["smoother"])
+    cpu += sum(r[k]["seconds"] for r in rows for k in ("smoother", "smoother_a_priori") if r.get(k))
     return text + (f"\nWall time {time.perf_counter() - started:.0f} s with {workers} worker processes; "
                    f"filter and smoother time summed over the runs {cpu:.0f} s.\n")

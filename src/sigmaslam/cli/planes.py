@@ -19,13 +19,6 @@ from ..errors import InputError, ParameterError
 from ..outputs import atomic_output_dir
 
 
-def open_scans(path: Path, format: str | None = None):
-    """Open a scan dataset with the registered loader ``format`` (``--format``), or the detected one."""
-    from ..datasets import open_dataset
-
-    return open_dataset(path, format)
-
-
 def parse_params(pairs: tuple[str, ...]):
     """``ExtractionSettings`` from ``KEY=VALUE`` strings (values typed like the defaults; ``none``
     allowed)."""
@@ -129,6 +122,8 @@ def planes(source: Path, scan_index: int, out: Path, unorganized: bool, params: 
     from ..features.records import plane_to_record
 
     settings = parse_params(params)
+    from .run import open_scans
+
     dataset = open_scans(source, dataset_format)
     if not -len(dataset) <= scan_index < len(dataset):
         raise InputError(source, f"--scan {scan_index} is out of range: the dataset has {len(dataset)} scans")
