@@ -4,6 +4,7 @@ the report of its folder and the CLI's refusals."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -109,11 +110,11 @@ def test_rspkf_only_regimes_share_the_other_filters_runs_with_base():
     assert grid.n_runs() == 2 * (2 + 1)
 
 
-def _rows(regime: str, diffs_ukf, diffs_ckf, base=1.0):
+def _rows(regime: str, diffs_ukf, diffs_ckf, base=1.0, world="campus"):
     rows = []
     for s, (du, dc) in enumerate(zip(diffs_ukf, diffs_ckf)):
         for f, v in (("rspkf", base), ("ukf", base - du), ("ckf", base - dc), ("ekf", base)):
-            rows.append({"world": "campus", "seed": s, "regime": regime, "filter": f,
+            rows.append({"world": world, "seed": s, "regime": regime, "filter": f,
                          "position_error_mean": v, "position_error_max": 2 * v, "rotation_error_mean_deg": v,
                          "rotation_error_max_deg": v, "nees_time_average": 6.0, "nees_fraction_inside": 0.9,
                          "covariance_repairs": 0})
@@ -146,6 +147,30 @@ def test_paired_statistics_and_verdicts_on_hand_made_numbers():
     assert f"in: odo10 (RSPKF − UKF {d.mean():+.3g} m, {100 * rel:+.2g} % of UKF's error)" in finding
     assert "not supported" in s3d.finding([summary["base"]])
     assert summary["base"]["filters"]["ekf"]["runs"] == 4
+
+
+def test_a_win_in_one_world_is_named_world_by_world_when_the_pooled_interval_hides_it():
+    """Urban: RSPKF 0.3 m below UKF and CKF on every seed; campus: ±1 m noise. Pooled over both
+    worlds the interval contains 0; the urban cell alone is below 0, and the table and the finding
+    name it."""
+    pytest.importorskip("scipy.stats")
+    wins = [-0.30, -0.20, -0.25, -0.35]
+    noise = [1.0, -1.0, 1.2, -0.8]
+    rows = _rows("odo10", wins, wins, world="urban") + _rows("odo10", noise, noise, world="campus")
+    grid = s3d.StudyGrid(worlds=("campus", "urban"), seeds=(0, 1, 2, 3), regimes=("odo10",))
+    pooled = s3d.summarize(rows, grid)
+    assert not pooled[0]["rspkf_better"]
+    by_world = s3d.summarize_by_world(rows, grid)
+    assert [s["rspkf_better"] for s in by_world["urban"]] == [True]
+    assert [s["rspkf_better"] for s in by_world["campus"]] == [False]
+    p = next(p for p in by_world["urban"][0]["paired"]["position_error_mean"] if p["name_b"] == "ukf")
+    assert p["n"] == 4 and p["mean"] == pytest.approx(np.mean(wins), abs=1e-12)
+    text = s3d.markdown(pooled, grid, by_world)
+    assert "| urban | odo10 | 4 |" in text and text.count("| campus | odo10 | 4 |") == 1
+    finding = s3d.finding(pooled, by_world)
+    assert "the paper's claim is not supported here" in finding
+    assert f"World by world, it is in: urban: odo10 (RSPKF − UKF {np.mean(wins):+.3g} m" in finding
+    assert s3d.summarize_by_world(rows, replace(grid, worlds=("urban",))) == {}
 
 
 def test_tiny_study_resumes_without_rerunning_and_reports(tmp_path, monkeypatch):

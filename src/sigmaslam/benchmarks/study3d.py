@@ -337,30 +337,47 @@ def summarize(rows: Sequence[dict], grid: StudyGrid, confidence: float = CONFIDE
     return out
 
 
+def summarize_by_world(rows: Sequence[dict], grid: StudyGrid,
+                       confidence: float = CONFIDENCE) -> dict[str, list[dict]]:
+    """:func:`summarize` of each world alone (its seeds paired), so that an effect of one world is
+    not hidden by the pooling over worlds; empty for a one-world grid."""
+    if len(grid.worlds) < 2:
+        return {}
+    return {w: summarize(rows, replace(grid, worlds=(w,)), confidence) for w in grid.worlds}
+
+
 def _beats(paired: Sequence[dict]) -> bool:
     """Whether RSPKF − UKF and RSPKF − CKF are both present with intervals entirely below 0."""
     hi = {p["name_b"]: p["ci"][1] for p in paired}
     return all(b in hi and hi[b] is not None and np.isfinite(hi[b]) and hi[b] < 0 for b in ("ukf", "ckf"))
 
 
-def finding(summary: Sequence[dict]) -> str:
+def _size(s: dict) -> str:
+    p = next((p for p in s["paired"]["position_error_mean"] if p["name_b"] == "ukf"), None)
+    if p is None:
+        return s["regime"]
+    return f"{s['regime']} (RSPKF − UKF {p['mean']:+.3g} m, {100 * p['relative']:+.2g} % of UKF's error)"
+
+
+def finding(summary: Sequence[dict], by_world: dict[str, list[dict]] | None = None) -> str:
     """The regimes, if any, in which RSPKF is significantly more accurate than UKF and CKF, with the
-    size of the difference (d̄ of the time-averaged position error, and relative to UKF's mean)."""
+    size of the difference (d̄ of the time-averaged position error, and relative to UKF's mean); with
+    ``by_world`` (:func:`summarize_by_world`), also the world × regime cells where it is."""
     wins = [s for s in summary if s["rspkf_better"]]
     if not wins:
-        return ("In no regime of this study is RSPKF significantly more accurate than both UKF and CKF "
+        text = ("In no regime of this study is RSPKF significantly more accurate than both UKF and CKF "
                 "(time-averaged or max position error, 95 % paired intervals): the paper's claim is not "
                 "supported here.")
-
-    def size(s: dict) -> str:
-        p = next((p for p in s["paired"]["position_error_mean"] if p["name_b"] == "ukf"), None)
-        if p is None:
-            return s["regime"]
-        return f"{s['regime']} (RSPKF − UKF {p['mean']:+.3g} m, {100 * p['relative']:+.2g} % of UKF's error)"
-
-    return (f"RSPKF is significantly more accurate than both UKF and CKF (95 % paired intervals below 0) in: "
-            f"{'; '.join(size(s) for s in wins)}; in every other regime of the grid the claim is not "
-            "supported.")
+    else:
+        text = ("RSPKF is significantly more accurate than both UKF and CKF (95 % paired intervals below 0) "
+                f"in: {'; '.join(_size(s) for s in wins)}; in every other regime of the grid the claim is "
+                "not supported.")
+    cells = [f"{w}: {_size(s)}" for w, entries in (by_world or {}).items()
+             for s in entries if s["rspkf_better"]]
+    if by_world:
+        text += (" World by world, it is in: " + "; ".join(cells) + "." if cells else
+                 " World by world, in no world × regime cell.")
+    return text
 
 
 # --------------------------------------------------------------------------- tables
@@ -373,9 +390,28 @@ def _ci(p: dict, spec: str = "+.3g") -> str:
     return f"{fmt(p['mean'], spec)} [{lo:{spec}} … {hi:{spec}}]"
 
 
-def markdown(summary: Sequence[dict], grid: StudyGrid) -> str:
+def world_table(by_world: dict[str, list[dict]]) -> str:
+    """Per world × regime: RSPKF − UKF (time-averaged and max position error, with intervals), and
+    whether RSPKF beats both UKF and CKF there."""
+    body = []
+    for w, entries in by_world.items():
+        for s in entries:
+            cell = {k: next((p for p in s["paired"][k] if p["name_b"] == "ukf"), None)
+                    for k in ("position_error_mean", "position_error_max")}
+            if cell["position_error_mean"] is None or not cell["position_error_mean"]["n"]:
+                continue
+            mean, top = cell["position_error_mean"], cell["position_error_max"]
+            body.append([w, s["regime"], str(mean["n"]), _ci(mean), _ci(top),
+                         "yes" if s["rspkf_better"] else "no"])
+    return table(["world", "regime", "pairs", "Δ time-avg pos. RSPKF − UKF [m]",
+                  "Δ max pos. RSPKF − UKF [m]", "RSPKF below UKF and CKF"], body)
+
+
+def markdown(summary: Sequence[dict], grid: StudyGrid,
+             by_world: dict[str, list[dict]] | None = None) -> str:
     """The tables: per regime the paired differences with intervals and verdicts, then per regime ×
-    filter the mean errors, NEES and repairs, then the finding."""
+    filter the mean errors, NEES and repairs, then (``by_world``) per world × regime, then the
+    finding."""
     others = [f for f in grid.filters if f != REFERENCE]
     head = ["regime", "pair", "Δ time-avg pos. [m]", "Δ max pos. [m]", "Δ time-avg rot. [deg]",
             "Δ max rot. [deg]", "pairs"]
@@ -407,7 +443,9 @@ def markdown(summary: Sequence[dict], grid: StudyGrid) -> str:
             f"[{lo:.2f}, {hi:.2f}]):\n\n"
             + table(["regime", "filter", "runs", "time-avg pos. [m]", "max pos. [m]", "max rot. [deg]",
                      "NEES avg", "NEES in band [%]", "cov. repairs"], per)
-            + f"\n\n**Finding.** {finding(summary)}\n")
+            + ("" if not by_world else "\n\nPer world (its seeds paired; the pooled intervals above can hide "
+               "an effect of one world):\n\n" + world_table(by_world))
+            + f"\n\n**Finding.** {finding(summary, by_world)}\n")
 
 
 # --------------------------------------------------------------------------- driver
@@ -420,13 +458,15 @@ def check_out(out: Path) -> None:
 
 def _write(out: Path, grid: StudyGrid, rows: list[dict], sessions: list[dict]) -> list[dict]:
     summary = summarize(rows, grid)
+    by_world = summarize_by_world(rows, grid)
     sessions[-1].update(finished=now(), load_average_end=list(os.getloadavg()))
     done = {"benchmark": NAME, "machine": describe_machine(), "grid": asdict(grid),
             "regimes": {r: asdict(REGIMES[r]) for r in grid.regimes}, "band": list(nees_band()),
             "heavy_odometry": HEAVY_ODOMETRY.to_json(), "sessions": sessions, "rows": rows,
-            "summary": summary, "finding": finding(summary)}
+            "summary": summary, "by_world": by_world, "finding": finding(summary, by_world)}
     atomic_write_text(out / "results.json", json.dumps(json_safe(done), indent=1) + "\n")
-    atomic_write_text(out / "table.md", f"Machine: {describe_machine()}\n\n{markdown(summary, grid)}")
+    text = markdown(summary, grid, by_world)
+    atomic_write_text(out / "table.md", f"Machine: {describe_machine()}\n\n{text}")
     return summary
 
 
