@@ -149,7 +149,7 @@ def test_paired_statistics_and_verdicts_on_hand_made_numbers():
     assert summary["base"]["filters"]["ekf"]["runs"] == 4
 
 
-def test_a_win_in_one_world_is_named_world_by_world_when_the_pooled_interval_hides_it():
+def test_a_win_in_one_world_is_named_world_by_world_when_the_pooled_interval_hides_it(tmp_path):
     """Urban: RSPKF 0.3 m below UKF and CKF on every seed; campus: ±1 m noise. Pooled over both
     worlds the interval contains 0; the urban cell alone is below 0, and the table and the finding
     name it."""
@@ -171,6 +171,15 @@ def test_a_win_in_one_world_is_named_world_by_world_when_the_pooled_interval_hid
     assert "the paper's claim is not supported here" in finding
     assert f"World by world, it is in: urban: odo10 (RSPKF − UKF {np.mean(wins):+.3g} m" in finding
     assert s3d.summarize_by_world(rows, replace(grid, worlds=("urban",))) == {}
+    from sigmaslam.outputs import json_safe
+    from sigmaslam.report.folders import study3d_report
+
+    results = {"benchmark": "study3d", "grid": {"worlds": ["campus", "urban"], "seeds": [0, 1, 2, 3]},
+               "summary": pooled, "by_world": by_world, "finding": finding}
+    (tmp_path / "results.json").write_text(json.dumps(json_safe(results)), encoding="utf-8")
+    tables = {t.title: t for t in study3d_report(tmp_path).tables}
+    world = tables["Per world: RSPKF − UKF (d̄ and 95% interval)"]
+    assert [(r[0], r[1], r[-1]) for r in world.rows] == [("campus", "odo10", "no"), ("urban", "odo10", "yes")]
 
 
 def test_tiny_study_resumes_without_rerunning_and_reports(tmp_path, monkeypatch):

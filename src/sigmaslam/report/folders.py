@@ -292,6 +292,23 @@ def study3d_report(folder: str | Path, title: str | None = None) -> Report:
                 "NEES in band", "cov. repairs"], rows=per,
         caption="NEES: time average of the 6-dof vehicle NEES and the share of scans in its one-run 95% "
                 "band."))
+    by_world = results.get("by_world") if isinstance(results.get("by_world"), dict) else {}
+    cells = []
+    for world, entries in by_world.items():
+        for s in entries if isinstance(entries, list) else []:
+            paired = s.get("paired", {})
+            ukf = [next((p for p in paired.get(k) or [] if p.get("name_b") == "ukf"), {})
+                   for k in ("position_error_mean", "position_error_max")]
+            if ukf[0].get("n"):
+                cells.append([str(world), str(s.get("regime")), str(ukf[0]["n"]),
+                              *(_interval(p) for p in ukf), "yes" if s.get("rspkf_better") else "no"])
+    if cells:
+        report.tables.append(TextTable(
+            title="Per world: RSPKF − UKF (d̄ and 95% interval)",
+            header=["world", "regime", "pairs", "time-avg pos. [m]", "max pos. [m]",
+                    "RSPKF below UKF and CKF"],
+            rows=cells, caption="Each world's seeds paired on their own: pooling over worlds can hide an "
+                                "effect of one world."))
     if results.get("finding"):
         report.verdicts.insert(0, str(results["finding"]))
     figures = [("figures/paired_rspkf_ukf.png", "RSPKF − UKF per regime with its 95% paired interval.")]
