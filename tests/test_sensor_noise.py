@@ -158,9 +158,9 @@ def test_sensor_settings_in_the_run_configuration():
     config = apply(RunConfig(), parse_params(["sensor.model=lidar", "sensor.range_sigma=0.05"]), "--param")
     assert config.sensor.resolve(DepthCameraNoise()) == LidarNoise(0.05, 0.0)
     assert RunConfig().sensor.resolve(DepthCameraNoise()) == DepthCameraNoise()
-    assert RunConfig().sensor.adjusted_fit and RunConfig().extractor().__self__.adjust
-    plain = apply(RunConfig(), parse_params(["sensor.adjusted_fit=false"]), "--param")
-    assert not plain.extractor().__self__.adjust
+    assert not RunConfig().sensor.adjusted_fit
+    adjusted = apply(RunConfig(), parse_params(["sensor.adjusted_fit=true"]), "--param")
+    assert adjusted.extractor().__self__.adjust
     assert SensorSettings(model="residuals").resolve(LidarNoise(0.02)) is None
     with pytest.raises(ParameterError):
         SensorSettings(model="sonar")

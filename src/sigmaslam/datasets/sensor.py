@@ -204,7 +204,7 @@ class SensorSettings:
     focal_length: float = KINECT_FOCAL
     flatness_probability: float = 0.999
     weighted_fit: bool = False
-    adjusted_fit: bool = True
+    adjusted_fit: bool = False
 
     def __post_init__(self) -> None:
         if self.model not in SENSOR_MODELS:
