@@ -195,8 +195,7 @@ class PlaneMerging:
             for i in np.nonzero(close)[0]:
                 keep, drop = (ids[i], t) if ids[i] < t else (t, ids[i])
                 d2 = self.mahalanobis2(state, keep, drop)
-                touch = extents is None or self.extents_agree(state, extents, keep, drop)
-                if d2 < gate and touch:
+                if d2 < gate and (extents is None or self.extents_agree(state, extents, keep, drop)):
                     found.append((d2, keep, drop))
         pairs, used = [], set()
         for d2, keep, drop in sorted(found):
