@@ -154,8 +154,8 @@ class RunMapSettings:
     """Merge two plane landmarks whose difference passes the χ²₃ test at this probability (the same
     plane mapped twice); none: never merge."""
     merge_extents: bool = _SLAM.merge_extents
-    """Merge only landmarks whose extents touch within ``association.extent_margin`` (as a match
-    needs); false: the χ² test alone."""
+    """With ``merge_coplanar = false``: merge only landmarks whose extents touch within
+    ``association.extent_margin`` (as a match needs); false: the χ² test alone."""
     merge_coplanar: bool = _SLAM.merge_coplanar
     """Instead of touching extents, merge only landmarks one plane explains over the union of their
     extents, however far apart (every hull vertex within 2.58 σ of the two planes' difference)."""

@@ -120,10 +120,9 @@ def planes(source: Path, scan_index: int, out: Path, unorganized: bool, params: 
     """
     from ..features.extract import extract_planes
     from ..features.records import plane_to_record
-
-    settings = parse_params(params)
     from .run import open_scans
 
+    settings = parse_params(params)
     dataset = open_scans(source, dataset_format)
     if not -len(dataset) <= scan_index < len(dataset):
         raise InputError(source, f"--scan {scan_index} is out of range: the dataset has {len(dataset)} scans")

@@ -135,8 +135,8 @@ class SlamSettings:
             candidates; None: the scan's reach (its farthest plane point, ``scan_reach``).
         merge_probability: merge two landmarks that are the same plane at this χ²₃ probability
             (:class:`~sigmaslam.slam.plane_merging.PlaneMerging`); None: never merge.
-        merge_extents: merge only landmarks whose extents touch within the association's
-            ``extent_margin`` (as a match needs); False: the χ² test alone.
+        merge_extents: with ``merge_coplanar`` false, merge only landmarks whose extents touch
+            within the association's ``extent_margin`` (as a match needs); False: the χ² test alone.
         merge_coplanar: instead of touching extents, merge only landmarks one plane explains over
             the union of their extents (:meth:`~sigmaslam.slam.plane_merging.PlaneMerging.coplanar`,
             at :data:`~sigmaslam.slam.plane_merging.COPLANAR_PROBABILITY` per hull vertex), however
