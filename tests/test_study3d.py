@@ -224,6 +224,9 @@ def test_grid_checks_its_names():
     (["--filters", "ukf"], "error: --filters: the study compares rspkf with other filters; got ukf"),
     (["--seeds", "x"], "error: --seeds: 'x' is not a count, a range A-B or a comma list"),
     (["--scans", "many"], "error: --scans: 'many' is not a number of scans or 'all'"),
+    (["--param", "extraction.window=3"], "error: study3d: the [extraction] settings do not apply"),
+    (["--param", "filter.name='ukf'"], "error: study3d: filter.name is set by --filters"),
+    (["--param", "map.merge_probability=2"], "error: --param: map: merge_probability must be in (0, 1)"),
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     from sigmaslam.cli.main import main
@@ -232,6 +235,23 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(message)
     assert not (tmp_path / "new").exists()
+
+
+def test_cli_config_sets_the_settings_every_regime_starts_from(tmp_path):
+    from sigmaslam.cli.main import main
+
+    out = tmp_path / "study"
+    args = ["study3d", "--worlds", "hall", "--seeds", "0-0", "--scans", "3", "--filters", "ekf,rspkf",
+            "--regimes", "odo3", "--workers", "1", "--no-figures", "--out", str(out)]
+    sigma = [0.1, 0.2, 0.3, 0.01, 0.02, 0.03]
+    params = ["--param", "map.merge_probability=none", "--param", f"noise.odometry_sigma={sigma}"]
+    assert main([*args, *params]) == 0
+    for f in ("ekf", "rspkf"):
+        info = json.loads((out / "runs/hall-seed0-3scans/odo3" / f / "run.json").read_text(encoding="utf-8"))
+        assert info["settings"]["merge_probability"] is None and info["settings"]["filter"] == f
+        assert info["settings"]["noise"]["odometry_sigma"] == pytest.approx([3 * v for v in sigma])  # odo3
+    grid = json.loads((out / "results.json").read_text(encoding="utf-8"))["grid"]
+    assert grid["settings"]["merge_probability"] is None
 
 
 def test_cli_refuses_a_foreign_folder(tmp_path, capsys):

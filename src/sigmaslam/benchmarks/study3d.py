@@ -40,7 +40,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -117,10 +117,10 @@ class Regime:
         return (not self.changes_inputs and self.motion == "manifold"
                 and (self.n_max, self.n_min, self.eps) != (10, None, None))
 
-    def settings(self, filter_name: str) -> SlamSettings:
-        """The settings of ``filter_name`` in this regime: the defaults of ``sigmaslam run`` with the
-        motion, the RSPKF's iterations and Q's σ × :attr:`odometry_scale`."""
-        base = SlamSettings()
+    def settings(self, filter_name: str, base: SlamSettings | None = None) -> SlamSettings:
+        """The settings of ``filter_name`` in this regime: ``base`` (None: the defaults of
+        ``sigmaslam run``) with the motion, the RSPKF's iterations and Q's σ × :attr:`odometry_scale`."""
+        base = SlamSettings() if base is None else base
         noise = replace(base.noise, odometry_sigma=tuple(float(s * self.odometry_scale)
                                                          for s in base.noise.odometry_sigma))
         out = replace(base, filter=filter_name, motion=self.motion, noise=noise)
@@ -166,6 +166,9 @@ class StudyGrid(WorldSeedGrid):
     filters: tuple[str, ...] = DEFAULT_FILTERS
     regimes: tuple[str, ...] = tuple(REGIMES)
     n_scans: int | None = None
+    settings: SlamSettings = field(default_factory=SlamSettings)
+    """The settings every regime starts from (``sigmaslam study3d --config / --param``); each regime
+    then sets the filter, the motion, the RSPKF's iterations and scales Q (:meth:`Regime.settings`)."""
 
     def __post_init__(self) -> None:
         self.check_worlds_seeds_scans()
@@ -269,16 +272,18 @@ def run_row(folder: Path, regime: str, band: tuple[float, float]) -> dict:
 
 
 def run_world(out: Path, world: str, seed: int, n_scans: int, filters: Sequence[str],
-              regimes: Sequence[str]) -> list[dict]:
+              regimes: Sequence[str], base: SlamSettings | None = None) -> list[dict]:
     """All runs of one world × seed: synthesize and extract once (only when a run is missing), then
-    for every regime transform the inputs and run each filter; the rows of every run, read back."""
+    for every regime transform the inputs and run each filter with the regime's settings from
+    ``base`` (None: the defaults); the rows of every run, read back."""
     cells = [(r, f) for r in regimes for f in filters]
     todo = {}
     for r, f in cells:
         source = source_regime(r, f)
+        settings = REGIMES[source].settings(f, base)
         if (source, f) not in todo and not reusable(run_folder(out, world, seed, n_scans, source, f),
-                                                    REGIMES[source].settings(f)):
-            todo[(source, f)] = REGIMES[source].settings(f)
+                                                    settings):
+            todo[(source, f)] = settings
     if todo:
         sequence, truth, extract_cpu = synthesize_and_extract(world, seed, n_scans, NAME)
         inputs: dict[str, list[ScanPlanes]] = {}
@@ -498,7 +503,7 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int | None 
         if progress is not None:
             progress(f"{jobs[i][0]} seed {jobs[i][1]}", done[0], len(jobs), time.perf_counter() - started)
 
-    args = [(out, w, s, grid.scans(w), grid.filters, grid.regimes) for w, s in jobs]
+    args = [(out, w, s, grid.scans(w), grid.filters, grid.regimes, grid.settings) for w, s in jobs]
     run_jobs(run_world, args, finished, n_workers, dask, purpose="running study3d on Dask (--dask)")
     summary = _write(out, grid, rows, sessions)
     if figures:
