@@ -177,23 +177,52 @@ def test_scan_reach_is_the_farthest_plane_point():
     assert scan_reach([]) == 0.0
 
 
-def test_one_to_one_is_the_hungarian_assignment():
-    """``one_to_one`` keeps the feasible pairs of scipy's least-cost assignment, with and without
-    the shortcut for disjoint feasible pairs (checked on random gating patterns of every density)."""
+def _hungarian_pairs(feasible, cost) -> set:
     from scipy.optimize import linear_sum_assignment
 
-    from sigmaslam.slam.plane_association import one_to_one
+    rows, cols = linear_sum_assignment(np.where(feasible, cost, 1e12))
+    keep = feasible[rows, cols]
+    return set(zip(rows[keep].tolist(), cols[keep].tolist()))
+
+
+def _gating_patterns(rng, n: int, largest: int):
+    for _ in range(n):
+        m, k = rng.integers(1, largest + 1, size=2)
+        feasible = rng.random((m, k)) < rng.uniform(0.05, 0.9)
+        yield feasible, rng.uniform(-5.0, 20.0, size=(m, k))  # d² + ln det S can be negative
+
+
+def test_one_to_one_is_the_hungarian_assignment():
+    """``one_to_one`` keeps the feasible pairs of scipy's least-cost assignment on random gating
+    patterns of every density and size up to 12 × 12: only disjoint pairs, conflicts few enough to
+    enumerate and conflicts left to scipy all occur."""
+    from sigmaslam.slam import plane_association as pa
 
     rng = np.random.default_rng(7)
-    shortcut = 0
-    for _ in range(400):
-        m, n = rng.integers(1, 7, size=2)
-        feasible = rng.random((m, n)) < rng.uniform(0.05, 0.9)
-        cost = rng.uniform(0.0, 20.0, size=(m, n))
-        rows, cols = linear_sum_assignment(np.where(feasible, cost, 1e12))
-        keep = feasible[rows, cols]
-        expected = set(zip(rows[keep].tolist(), cols[keep].tolist()))
-        got_rows, got_cols = one_to_one(feasible, cost)
-        assert set(zip(np.asarray(got_rows).tolist(), np.asarray(got_cols).tolist())) == expected
-        shortcut += bool((feasible.sum(0) <= 1).all() and (feasible.sum(1) <= 1).all())
-    assert 20 < shortcut < 380  # both paths were exercised
+    paths = {"disjoint": 0, "enumerated": 0, "hungarian": 0}
+    for feasible, cost in _gating_patterns(rng, 600, 12):
+        got_rows, got_cols = pa.one_to_one(feasible, cost)
+        assert set(zip(np.asarray(got_rows).tolist(), np.asarray(got_cols).tolist())) == \
+            _hungarian_pairs(feasible, cost)
+        assert np.all(np.diff(got_rows) > 0) and len(set(got_cols.tolist())) == len(got_cols)
+        _, rows, cols = pa.conflicts(feasible)
+        size = pa.search_size(feasible[np.ix_(rows, cols)])
+        paths["disjoint" if len(rows) == 0 else "enumerated" if size <= pa.SEARCH_LIMIT else "hungarian"] += 1
+    assert min(paths.values()) > 20, paths  # every path was exercised
+
+
+def test_one_to_one_needs_no_scipy_optimize_for_small_conflicts(monkeypatch):
+    """Conflicts of up to :data:`SEARCH_LIMIT` assignments are solved without scipy.optimize (its
+    import costs a run ~0.1 s): with it made unimportable the answers are the Hungarian ones."""
+    import sys
+
+    from sigmaslam.slam import plane_association as pa
+
+    rng = np.random.default_rng(11)
+    cases = [(f, c, _hungarian_pairs(f, c)) for f, c in _gating_patterns(rng, 200, 4)]  # ≤ 5⁴ assignments
+    monkeypatch.setitem(sys.modules, "scipy.optimize", None)  # any import of it now fails
+    for feasible, cost, expected in cases:
+        _, r, c = pa.conflicts(feasible)
+        assert pa.search_size(feasible[np.ix_(r, c)]) <= pa.SEARCH_LIMIT
+        rows, cols = pa.one_to_one(feasible, cost)
+        assert set(zip(rows.tolist(), cols.tolist())) == expected

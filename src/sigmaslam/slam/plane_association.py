@@ -263,19 +263,81 @@ def associate_planes(
     return result
 
 
+#: the most assignments :func:`one_to_one` enumerates (∏ over the conflicting rows of the row's
+#: feasible pairs + 1) before it hands the conflicting pairs to the Hungarian method
+SEARCH_LIMIT = 4096
+
+
 def one_to_one(feasible: NDArray[np.bool_], cost: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
     """The feasible pairs ``(i, j)`` of the assignment of least total ``cost`` that pairs as many
-    rows with columns as it can, each at most once (the Hungarian method: scipy's
-    ``linear_sum_assignment`` on ``cost`` with 1e12 for infeasible pairs). When no row and no
-    column has two feasible pairs, those pairs are the assignment and the method is not needed (nor
-    imported: scipy.optimize costs ~0.1 s of CPU to import)."""
-    if (feasible.sum(axis=0) <= 1).all() and (feasible.sum(axis=1) <= 1).all():
-        return np.nonzero(feasible)
-    from scipy.optimize import linear_sum_assignment
+    rows with columns as it can, each at most once: the pairs scipy's ``linear_sum_assignment``
+    (the Hungarian method) keeps on ``cost`` with 1e12 for infeasible pairs, sorted by row.
 
-    rows, cols = linear_sum_assignment(np.where(feasible, cost, 1e12))
-    keep = feasible[rows, cols]
-    return rows[keep], cols[keep]
+    A feasible pair whose row and column have no other feasible pair is in the assignment. The
+    other, conflicting, pairs (a few per scan) are assigned exactly by enumerating their
+    assignments (most pairs first, then least cost) when they number at most
+    :data:`SEARCH_LIMIT`, else by scipy's method; scipy.optimize (~0.1 s of CPU to import) is
+    imported only then.
+    """
+    alone, rows_c, cols_c = conflicts(feasible)
+    rows, cols = np.nonzero(alone)
+    if len(rows_c) == 0:
+        return rows, cols
+    f = feasible[rows_c][:, cols_c]
+    c = cost[rows_c][:, cols_c]
+    if search_size(f) <= SEARCH_LIMIT:
+        r, k = _enumerated_assignment(f, c)
+    else:
+        from scipy.optimize import linear_sum_assignment
+
+        r, k = linear_sum_assignment(np.where(f, c, 1e12))
+        keep = f[r, k]
+        r, k = r[keep], k[keep]
+    rows, cols = np.concatenate([rows, rows_c[r]]), np.concatenate([cols, cols_c[k]])
+    order = np.argsort(rows, kind="stable")
+    return rows[order], cols[order]
+
+
+def conflicts(feasible: NDArray[np.bool_]) -> tuple[NDArray[np.bool_], NDArray, NDArray]:
+    """The pairs alone in their row and column (a mask), and the rows and columns of the others."""
+    alone = feasible & (feasible.sum(axis=1) == 1)[:, None] & (feasible.sum(axis=0) == 1)[None, :]
+    rest = feasible & ~alone
+    return alone, np.flatnonzero(rest.any(axis=1)), np.flatnonzero(rest.any(axis=0))
+
+
+def search_size(feasible: NDArray[np.bool_]) -> float:
+    """How many assignments the enumeration of ``feasible`` visits at most: ∏ (row's pairs + 1)."""
+    return float(np.prod(feasible.sum(axis=1) + 1.0))
+
+
+def _enumerated_assignment(feasible: NDArray[np.bool_], cost: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """The assignment of one small component by enumeration: each row paired with one of its
+    feasible, unused columns or with none; the most pairs, then the least total cost."""
+    options = [np.flatnonzero(row).tolist() for row in feasible]
+    n_rows = len(options)
+    chosen = [-1] * n_rows
+    best: dict = {"count": -1, "total": np.inf, "chosen": list(chosen)}
+    used: set[int] = set()
+
+    def visit(i: int, count: int, total: float) -> None:
+        if count + (n_rows - i) < best["count"]:
+            return
+        if i == n_rows:
+            if count > best["count"] or (count == best["count"] and total < best["total"]):
+                best.update(count=count, total=total, chosen=list(chosen))
+            return
+        for j in options[i]:
+            if j not in used:
+                used.add(j)
+                chosen[i] = j
+                visit(i + 1, count + 1, total + float(cost[i, j]))
+                used.discard(j)
+        chosen[i] = -1
+        visit(i + 1, count, total)
+
+    visit(0, 0, 0.0)
+    rows = [i for i, j in enumerate(best["chosen"]) if j >= 0]
+    return np.asarray(rows, dtype=np.intp), np.asarray([best["chosen"][i] for i in rows], dtype=np.intp)
 
 
 def scan_reach(features: list) -> float:
