@@ -182,6 +182,28 @@ def test_a_win_in_one_world_is_named_world_by_world_when_the_pooled_interval_hid
     assert [(r[0], r[1], r[-1]) for r in world.rows] == [("campus", "odo10", "no"), ("urban", "odo10", "yes")]
 
 
+def test_paired_figure_gives_the_differences_in_percent_of_ukf_per_world(tmp_path):
+    """The bottom row of ``paired_rspkf_ukf.png``: d̄ and its interval × 100 / UKF's mean error, for
+    the pooled pairs and for each world (here urban −0.275 m of UKF's 1.275 m, campus ≈ 0)."""
+    pytest.importorskip("scipy.stats")
+    pytest.importorskip("matplotlib")
+    from sigmaslam.benchmarks import study3d_figures as figures
+
+    wins = [-0.30, -0.20, -0.25, -0.35]
+    rows = (_rows("odo10", wins, wins, world="urban")
+            + _rows("odo10", [0.01, -0.01, 0.02, -0.02], [0.0] * 4, world="campus"))
+    grid = s3d.StudyGrid(worlds=("campus", "urban"), seeds=(0, 1, 2, 3), regimes=("odo10",))
+    by_world = s3d.summarize_by_world(rows, grid)
+    x, mean, lo, hi = figures._paired(by_world["urban"], "position_error_mean", "ukf", relative=True)
+    p = next(p for p in by_world["urban"][0]["paired"]["position_error_mean"] if p["name_b"] == "ukf")
+    ukf_mean = np.mean(1.0 - np.array(wins))
+    assert x == [0] and mean[0] == pytest.approx(100 * np.mean(wins) / ukf_mean, rel=1e-12)
+    assert mean[0] - lo[0] == pytest.approx(100 * p["ci"][0] / ukf_mean, rel=1e-12)
+    assert mean[0] + hi[0] == pytest.approx(100 * p["ci"][1] / ukf_mean, rel=1e-12)
+    path = figures.paired_figure(s3d.summarize(rows, grid), tmp_path / "paired.png", by_world=by_world)
+    assert path is not None and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_tiny_study_resumes_without_rerunning_and_reports(tmp_path, monkeypatch):
     from sigmaslam.report.folders import folder_kind, folder_report
 

@@ -509,5 +509,5 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int | None 
     if figures:
         from .study3d_figures import draw_figures  # matplotlib: only when figures are drawn
 
-        draw_figures(out, grid, rows, summary)
+        draw_figures(out, grid, rows, summary, summarize_by_world(rows, grid))
     return (out / "table.md").read_text(encoding="utf-8")
