@@ -240,6 +240,21 @@ def test_figures_drawn_by_the_pool_are_the_ones_drawn_in_process(tmp_path):
             assert (tmp_path / a / rel).read_bytes() == (tmp_path / b / rel).read_bytes(), rel
 
 
+def test_figure_shares_balance_the_known_costs():
+    """Fig. 3 (cost 3) goes alone to one child and the three others to the second, not Figs 5 and 7
+    against Figs 6 and 3 as a round robin would; each share keeps the jobs' order; one process
+    takes everything, and there are never more shares than jobs."""
+    from sigmaslam.pipeline import figures
+    from sigmaslam.pipeline.figure_pool import balanced_shares
+
+    jobs = [(figures.figure_map, (), "fig5"), (figures.figure_errors, (), "fig6"),
+            (figures.figure_errors, (), "fig7"), (figures.figure_odometry_error, (), "fig3")]
+    got = [[name for _, _, name in share] for share in balanced_shares(jobs, 2)]
+    assert sorted(got) == [["fig3"], ["fig5", "fig6", "fig7"]]
+    assert [[n for _, _, n in s] for s in balanced_shares(jobs, 1)] == [["fig5", "fig6", "fig7", "fig3"]]
+    assert len(balanced_shares(jobs[:1], 4)) == 1 and balanced_shares([], 2) == []
+
+
 def _broken_figure():
     raise ValueError("no such data")
 

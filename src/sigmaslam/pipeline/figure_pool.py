@@ -41,9 +41,23 @@ def _draw_share(jobs: Sequence[Job]) -> None:
         save_figure(function(*args), path)
 
 
+def balanced_shares(jobs: Sequence[Job], processes: int) -> list[list[Job]]:
+    """``jobs`` split over up to ``processes`` children so that they finish together: longest first,
+    each to the least loaded child, by the drawing function's ``relative_cost`` (default 1; set where
+    a figure is known to cost more, e.g. Fig. 3's four panels). Each share keeps the jobs' order."""
+    load = [0.0] * min(processes, len(jobs))
+    out: list[list[int]] = [[] for _ in load]
+    by_cost = sorted(range(len(jobs)), key=lambda i: -getattr(jobs[i][0], "relative_cost", 1.0))
+    for i in by_cost:
+        k = load.index(min(load))
+        out[k].append(i)
+        load[k] += getattr(jobs[i][0], "relative_cost", 1.0)
+    return [[jobs[i] for i in sorted(share)] for share in out]
+
+
 def _run_batch(jobs: list[Job], processes: int) -> list[str]:
     """Draw ``jobs`` in up to ``processes`` forked children; the error texts of failed children."""
-    shares = [jobs[i::processes] for i in range(min(processes, len(jobs)))]
+    shares = balanced_shares(jobs, processes)
     children = []
     for share in shares:
         r, w = os.pipe()

@@ -62,6 +62,11 @@ def figure_odometry_error(odometry: Array, truth: Array, scans: Array | None = N
     return fig
 
 
+#: Fig. 3's four panels, histograms and legends cost about three times another figure (0.39 s of
+#: CPU against 0.13-0.16 s, measured on a 5-scan campus run): the figure processes balance on it
+figure_odometry_error.relative_cost = 3.0  # type: ignore[attr-defined]
+
+
 @dataclass
 class RunFigureData:
     """What the figures of one run need, picklable (a :class:`~sigmaslam.pipeline.run.RunResult`
