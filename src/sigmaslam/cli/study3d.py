@@ -4,11 +4,16 @@ of regimes (:mod:`sigmaslam.benchmarks.study3d`, docs/study3d.md)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ..benchmarks.study3d import DEFAULT_FILTERS, QUICK, REGIMES
 from .config_options import config_options, dump_text, resolve
+
+if TYPE_CHECKING:  # the trees are imported when the command runs (``--help`` stays fast)
+    from ..pipeline import SlamSettings
+    from .configs import RunConfig
 
 #: the ``run`` configuration's sections the study cannot take: it synthesizes its worlds and extracts
 #: their planes once with the defaults (shared by every run, so a resume can reuse them), evaluates
@@ -20,7 +25,7 @@ SET_BY_STUDY = {"filter.name": "--filters", "model.motion": "the regimes (euler)
                 "filter.n_min": "the regimes (adaptive)", "filter.eps": "the regimes (adaptive)"}
 
 
-def study_settings(config):
+def study_settings(config: RunConfig) -> SlamSettings:
     """The :class:`~sigmaslam.pipeline.SlamSettings` every regime starts from, from a resolved ``run``
     configuration; a :class:`~sigmaslam.errors.ParameterError` for a key the study does not take."""
     from ..errors import ParameterError
