@@ -311,7 +311,8 @@ def study3d_report(folder: str | Path, title: str | None = None) -> Report:
                                 "effect of one world."))
     if results.get("finding"):
         report.verdicts.insert(0, str(results["finding"]))
-    figures = [("figures/paired_rspkf_ukf.png", "RSPKF − UKF per regime with its 95% paired interval.")]
+    figures = [("figures/paired_rspkf_ukf.png", "RSPKF − UKF per regime with its 95% paired interval; "
+                "bottom row: the same in % of UKF's mean error, pooled and per world.")]
     figures += [(f"figures/bands_{s.get('regime')}.png",
                  f"{s.get('regime')}: position and rotation error against the scan, median over the seeds "
                  "and 5-95% band per filter (the paper's Figs 6-7).") for s in summary]
