@@ -65,21 +65,21 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     """``--seeds``: a range ``A-B`` (inclusive), a comma list of seeds and ranges (``0,3,5-7``), or a
     single number N meaning a count: seeds ``0 … N−1``."""
     text = text.strip()
-    try:
-        if text.isdigit():
-            n = int(text)
-            if n < 1:
-                raise ParameterError(f"--seeds: a count must be ≥ 1, got {text}")
-            return tuple(range(n))
-        seeds: list[int] = []
-        for part in text.split(","):
-            a, sep, b = part.strip().partition("-")
+    if text.isdigit():
+        n = int(text)
+        if n < 1:
+            raise ParameterError(f"--seeds: a count must be ≥ 1, got {text} (seed 0 alone: 0-0)")
+        return tuple(range(n))
+    seeds: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition("-")
+        try:
             lo, hi = int(a), int(b) if sep else int(a)
-            if hi < lo:
-                raise ParameterError(f"--seeds: empty range {part.strip()!r}")
-            seeds.extend(range(lo, hi + 1))
-    except ValueError:
-        raise ParameterError(f"--seeds: {text!r} is not a count, a range A-B or a comma list") from None
+        except ValueError:
+            raise ParameterError(f"--seeds: {text!r} is not a count, a range A-B or a comma list") from None
+        if hi < lo:
+            raise ParameterError(f"--seeds: empty range {part.strip()!r}")
+        seeds.extend(range(lo, hi + 1))
     return tuple(seeds)
 
 
