@@ -39,8 +39,9 @@ def test_seeds_lists_and_counts():
     assert c3d.parse_seeds("5") == (0, 1, 2, 3, 4)  # a single number is a count
     assert c3d.parse_seeds("3,7-8") == (3, 7, 8)
     assert c3d.parse_seeds("7-7") == (7,)
-    for bad, why in (("4-2", "empty range '4-2'"), ("a", "'a' is not a count"), ("1,x", "is not a count"),
-                     ("0", r"a count must be ≥ 1, got 0 \(seed 0 alone: 0-0\)")):
+    zero = r"a count must be ≥ 1, got 0 \(seed 0 alone: 0-0\)"
+    for bad, why in (("4-2", "empty range '4-2'"), ("a", "'a' is not a count"),
+                     ("1,x", "'1,x' is not a count"), ("0", zero)):
         with pytest.raises(ParameterError, match=f"--seeds: {why}"):
             c3d.parse_seeds(bad)
 
