@@ -210,6 +210,21 @@ def test_every_help_has_an_example_and_python_m_works(capsys):
     assert (SRC / "sigmaslam" / "py.typed").is_file()
 
 
+def test_only_the_process_entry_freezes_the_heap_at_exit(monkeypatch, capsys):
+    """``main()`` from ``sys.argv`` (the script, ``python -m``) freezes the heap before the process
+    ends, whatever the exit status; ``main(argv)`` (a caller that goes on, e.g. these tests) never."""
+    import gc
+
+    frozen = []
+    monkeypatch.setattr(gc, "freeze", lambda: frozen.append(True))
+    monkeypatch.setattr(sys, "argv", ["sigmaslam", "--help"])
+    assert main() == 0 and frozen == [True]
+    monkeypatch.setattr(sys, "argv", ["sigmaslam", "no-such-command"])
+    assert main() == 2 and frozen == [True, True]
+    assert main(["--help"]) == 0 and main(["no-such-command"]) == 2 and frozen == [True, True]
+    capsys.readouterr()
+
+
 def test_progress_rate_is_not_infinite():
     from sigmaslam.cli.run import _progress_bar
 

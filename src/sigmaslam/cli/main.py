@@ -8,6 +8,7 @@ path that cannot be read or written) becomes a one-line ``error: PATH: reason`` 
 
 from __future__ import annotations
 
+import gc
 import importlib
 import os
 import sys
@@ -123,7 +124,20 @@ def os_error_text(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the CLI, turning user errors into one line on stderr and exit status 2."""
+    """Entry point: run the CLI, turning user errors into one line on stderr and exit status 2.
+
+    Called without ``argv`` (the ``sigmaslam`` script, ``python -m sigmaslam``) the process ends
+    next, and every file is written and closed: the objects alive then are frozen
+    (``gc.freeze``), so the interpreter's last cyclic collection does not traverse the whole heap
+    of numpy, scipy and the results (0.1-0.15 s of a short run; docs/benchmarks.md, "fixedcost").
+    """
+    code = _run(argv)
+    if argv is None:
+        gc.freeze()
+    return code
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         cli.main(args=argv, prog_name="sigmaslam", standalone_mode=False)
     except click.exceptions.Abort:
