@@ -461,7 +461,9 @@ def check_out(out: Path) -> None:
     world_runs.check_out(out, NAME)
 
 
-def _write(out: Path, grid: StudyGrid, rows: list[dict], sessions: list[dict]) -> list[dict]:
+def _write(out: Path, grid: StudyGrid, rows: list[dict],
+           sessions: list[dict]) -> tuple[list[dict], dict[str, list[dict]]]:
+    """Rewrite ``results.json`` and ``table.md`` from ``rows``; the summary, pooled and by world."""
     summary = summarize(rows, grid)
     by_world = summarize_by_world(rows, grid)
     sessions[-1].update(finished=now(), load_average_end=list(os.getloadavg()))
@@ -472,7 +474,7 @@ def _write(out: Path, grid: StudyGrid, rows: list[dict], sessions: list[dict]) -
     atomic_write_text(out / "results.json", json.dumps(json_safe(done), indent=1) + "\n")
     text = markdown(summary, grid, by_world)
     atomic_write_text(out / "table.md", f"Machine: {describe_machine()}\n\n{text}")
-    return summary
+    return summary, by_world
 
 
 def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int | None = None,
@@ -505,9 +507,9 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int | None 
 
     args = [(out, w, s, grid.scans(w), grid.filters, grid.regimes, grid.settings) for w, s in jobs]
     run_jobs(run_world, args, finished, n_workers, dask, purpose="running study3d on Dask (--dask)")
-    summary = _write(out, grid, rows, sessions)
+    summary, by_world = _write(out, grid, rows, sessions)
     if figures:
         from .study3d_figures import draw_figures  # matplotlib: only when figures are drawn
 
-        draw_figures(out, grid, rows, summary, summarize_by_world(rows, grid))
+        draw_figures(out, grid, rows, summary, by_world)
     return (out / "table.md").read_text(encoding="utf-8")
